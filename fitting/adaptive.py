@@ -1,11 +1,21 @@
 """Tolerance mode: grow the cage where the error stays above a tolerance, and refit.
 
-:func:`fit_to_tolerance` fits, measures, and while the Hausdorff distance of the report is above
-``tolerance`` (a fraction of the scan's bounding-box diagonal) and the cage is below
-``max_cage_vertices``, splits the cage faces under the worst regions and fits again from the split
-cage. Rounds grow the cage by at most ``growth`` (a fraction of its vertices), worst faces
-first, so the first cage that meets the tolerance is the smallest this method finds; the report
-lists every round.
+:func:`fit_to_tolerance` fits and measures, in rounds. While the Hausdorff distance of the report
+is above ``tolerance`` (a fraction of the scan's bounding-box diagonal), it splits the cage faces
+under the worst regions and fits again from the split cage. A round adds at most ``growth`` times
+the cage's vertices (at least one face), worst faces first, and never takes the cage past
+``max_cage_vertices``: the vertices a split adds are counted before it is made, and the selection
+shrinks until they fit. Every round's cage is larger than the last, so the first round that meets
+the tolerance has the smallest cage this method finds, and that fit is returned. Otherwise the
+rounds stop
+
+* ``"stalled"``: ``STALL_ROUNDS`` rounds in a row did not lower the Hausdorff distance by
+  ``STALL_GAIN`` (a fraction) below the best before them (sparse clouds: the sampled points
+  bound what a finer cage can show);
+* ``"max_cage_vertices"``: not even the worst face can be split within the limit;
+* ``"max_rounds"``;
+
+and the fit with the lowest Hausdorff distance is returned. The report lists every round.
 
 Where the error is: every scan point's distance to the surface is charged to the cage vertex with
 the largest weight in the subdivision rows of its footpoint triangle, and every refined vertex's
@@ -46,6 +56,10 @@ from .targets import Target, from_points, triangulate
 DEFAULT_GROWTH = 0.5
 #: Default limit of the cage size, as a multiple of the first cage's.
 DEFAULT_SIZE_FACTOR = 16
+#: A round improves when its Hausdorff distance is below ``1 - STALL_GAIN`` times the best before.
+STALL_GAIN = 0.05
+#: Rounds in a row without improvement that stop the growth (``"stalled"``).
+STALL_ROUNDS = 2
 
 
 def fit_to_tolerance(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3, *,
@@ -53,8 +67,24 @@ def fit_to_tolerance(points, cage_vertices, cage_faces, scheme: str = "loop", le
                      growth: float = DEFAULT_GROWTH, options: FitOptions | None = None, progress=None,
                      on_round=None, **kwargs) -> FitResult:
     """Fit, then grow the cage and refit until ``hausdorff <= tolerance`` (see the module
-    docstring). Returns the last fit, with ``report["adaptive"]`` listing the rounds and why they
-    stopped (``"tolerance"``, ``"max_cage_vertices"`` or ``"max_rounds"``).
+    docstring).
+
+    Args:
+        points, cage_vertices, cage_faces, scheme, levels, options, progress, kwargs: as
+            :func:`fitting.fit` takes them (``[M, 3]`` points or a Target, ``[N, 3]`` cage).
+        tolerance: the Hausdorff distance to reach, a fraction of the bounding-box diagonal.
+        max_cage_vertices: no round's cage has more vertices (default: ``DEFAULT_SIZE_FACTOR``
+            times the first cage's).
+        max_rounds: fits at most.
+        growth: vertices a round adds at most, a fraction of the cage's (at least one face).
+        on_round: called with each round's record (a dict) after its fit.
+
+    Returns:
+        The first fit that meets the tolerance, or else the one with the lowest Hausdorff
+        distance; ``report["adaptive"]`` lists every round (``round``, ``cage_vertices``,
+        ``hausdorff``, ``chamfer``, ``fit_seconds``), the ``returned_round``, whether the
+        tolerance was met (``tolerance_met``) and why the rounds stopped (``stop``:
+        ``"tolerance"``, ``"stalled"``, ``"max_cage_vertices"`` or ``"max_rounds"``).
 
     Raises:
         OptionError: a tolerance, size limit, round count or growth out of range.
@@ -74,30 +104,40 @@ def fit_to_tolerance(points, cage_vertices, cage_faces, scheme: str = "loop", le
     if scheme not in SCHEMES:
         raise OptionError(f"unknown scheme {scheme!r}; choose from {sorted(SCHEMES)}")
     rounds = []
+    best = best_h = None
+    stale = 0
     reason = "max_rounds"
-    result = None
     for r in range(max_rounds):
         result = fit(target, v, f, scheme, levels, options=options, progress=progress, **kwargs)
         h = result.report["metrics"]["hausdorff"]
-        rounds.append(dict(round=r, cage_vertices=int(len(result.vertices)), hausdorff=h,
-                           chamfer=result.report["metrics"]["chamfer"], fit_seconds=result.report["fit_seconds"]))
+        n = len(result.vertices)
+        rounds.append({"round": r, "cage_vertices": int(n), "hausdorff": h,
+                       "chamfer": result.report["metrics"]["chamfer"], "fit_seconds": result.report["fit_seconds"]})
         if on_round is not None:
             on_round(rounds[-1])
-        if h <= tolerance:
+        stale = 0 if best is None or h < (1 - STALL_GAIN) * best_h else stale + 1
+        if best is None or h < best_h:
+            best, best_h = r, h
+            returned = result
+        if h <= tolerance:  # the first round under the tolerance, and the best one
             reason = "tolerance"
             break
-        if len(result.vertices) >= limit:
-            reason = "max_cage_vertices"
+        if stale >= STALL_ROUNDS:
+            reason = "stalled"
+            break
+        if r == max_rounds - 1:
             break
         err = vertex_errors(target, result, scheme, levels)
-        budget = max(1, int(min(growth * len(result.vertices), limit - len(result.vertices))))
-        v, f = split_worst(result.vertices, result.faces, err, tolerance, budget, scheme)
-        if len(v) == len(result.vertices):  # nothing left to split
-            reason = "no_split"
+        split = split_worst(result.vertices, result.faces, err, tolerance, max(1, int(growth * n)), limit - n, scheme)
+        if split is None:
+            reason = "max_cage_vertices"
             break
-    result.report["adaptive"] = dict(tolerance=float(tolerance), stop=reason, rounds=rounds,
-                                     max_cage_vertices=int(limit))
-    return result
+        v, f = split
+    returned.report["adaptive"] = {
+        "tolerance": float(tolerance), "stop": reason, "returned_round": best,
+        "tolerance_met": bool(best_h <= tolerance), "rounds": rounds, "max_cage_vertices": int(limit),
+    }
+    return returned
 
 
 def vertex_errors(target: Target, result: FitResult, scheme: str, levels: int) -> np.ndarray:
@@ -122,22 +162,45 @@ def vertex_errors(target: Target, result: FitResult, scheme: str, levels: int) -
     return err
 
 
-def split_worst(vertices, faces, vertex_error, tolerance, budget, scheme):
-    """Split the faces whose error is above ``tolerance``, worst first, adding about ``budget``
-    vertices at most. Returns the new ``(vertices, faces)``."""
+def split_worst(vertices, faces, vertex_error, tolerance, budget: int, room: int, scheme: str):
+    """Split the faces whose error is above ``tolerance``, worst first: as many as add at most
+    ``budget`` vertices (at least the worst face), and never more than ``room``.
+
+    Args:
+        vertices, faces: ``[N, 3]`` the cage and its ``[F, k]`` faces (``-1`` pads polygons).
+        vertex_error: ``[N]`` the error charged to every cage vertex (:func:`vertex_errors`).
+
+    Returns:
+        The split ``(vertices, faces)``, or ``None`` when not even the worst face can be split
+        within ``room`` vertices.
+    """
     faces = np.asarray(faces)
     mask = faces >= 0
     err = np.where(mask, vertex_error[np.where(mask, faces, 0)], -np.inf).max(axis=1)
-    order = np.argsort(-err)
+    order = np.argsort(-err, kind="stable")
     bad = order[err[order] > tolerance]
-    # each split face adds about 1.5 vertices (its edges are shared with neighbours)
-    count = max(1, int(budget / 1.5))
     if bad.size == 0:  # the charged errors are estimates: then split the worst faces anyway
-        bad = order[: max(1, count // 4)]
-    bad = bad[:count]
-    selected = np.zeros(len(faces), dtype=bool)
-    selected[bad] = True
-    return split_faces(vertices, faces, selected, scheme)
+        bad, budget = order, max(1, budget // 4)
+    n = len(vertices)
+
+    def split(k):  # the worst k faces; the vertices it adds grow with k (closure is monotone)
+        selected = np.zeros(len(faces), dtype=bool)
+        selected[bad[:k]] = True
+        return split_faces(vertices, faces, selected, scheme)
+
+    chosen = split(1)
+    if len(chosen[0]) - n > room:
+        return None
+    cap = min(budget, room)
+    lo, hi = 1, len(bad)  # the largest k whose split adds at most cap vertices (or k = 1)
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        trial = split(mid)
+        if len(trial[0]) - n <= cap:
+            lo, chosen = mid, trial
+        else:
+            hi = mid - 1
+    return chosen
 
 
 def split_faces(vertices, faces, selected, scheme: str):

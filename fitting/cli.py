@@ -60,8 +60,9 @@ def add_parser(subparsers) -> None:
     cage.add_argument("--cage-mesh", metavar="FILE", help="start from this cage instead (triangles for Loop, any polygons for Catmull-Clark)")
     p.add_argument("--scheme", default="loop", choices=sorted(SCHEMES), help="subdivision scheme (default: %(default)s)")
     p.add_argument("--levels", type=int, default=3, help="subdivision levels of the fitted surface (default: %(default)s)")
-    p.add_argument("--tolerance", type=float, metavar="T", help="grow the cage until the Hausdorff error is below T (a fraction of the diagonal)")
-    p.add_argument("--max-cage", type=int, metavar="N", help="cage size limit of --tolerance (default: 16 times the first cage)")
+    p.add_argument("--tolerance", type=float, metavar="T", help="grow the cage until the Hausdorff error is at most T (a fraction of the diagonal): "
+                   "writes the first (smallest) cage that meets it, else the one with the lowest error")
+    p.add_argument("--max-cage", type=int, metavar="N", help="cage size limit of --tolerance, never passed (default: 16 times the first cage)")
     p.add_argument("--points", type=int, default=20_000, help="points sampled from a mesh scan (default: %(default)s)")
     p.add_argument("--iterations", type=int, default=None, help="outer iterations (footpoint updates) at the final level (default 10)")
     p.add_argument("--robust", default="l2", choices=ROBUST_LOSSES, help="robust loss for outliers (default: %(default)s)")
@@ -143,6 +144,12 @@ def run(args: argparse.Namespace) -> int:
             f"(of the diagonal), {result.report['outer_iterations']} iterations, "
             f"{result.report['total_seconds']:.1f} s"
         )
+        if args.tolerance is not None:
+            a = result.report["adaptive"]
+            print(
+                f"{PROG}: tolerance {a['tolerance']:.3g} {'met' if a['tolerance_met'] else 'not met'} "
+                f"(stop: {a['stop']}): round {a['returned_round'] + 1} of {len(a['rounds'])}"
+            )
     return EXIT_OK
 
 

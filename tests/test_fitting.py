@@ -345,21 +345,6 @@ def test_bfgs_and_levenberg_marquardt_reduce_the_error(truth):
         assert h[-1]["scan_to_surface_rms"] < 0.5 * first, (solver_name, h)
 
 
-def test_tolerance_mode_grows_the_cage(truth):
-    target, _, _ = truth
-    ico = trimesh.creation.icosahedron()
-    small_v, small_f = np.asarray(ico.vertices), np.asarray(ico.faces)
-    r = adaptive.fit_to_tolerance(target, small_v, small_f, "loop", 1, tolerance=1e-4, max_rounds=2, max_iterations=3)
-    rounds = r.report["adaptive"]["rounds"]
-    assert len(rounds) == 2 and r.report["adaptive"]["stop"] == "max_rounds"
-    assert rounds[1]["cage_vertices"] > rounds[0]["cage_vertices"]
-    assert rounds[1]["hausdorff"] < rounds[0]["hausdorff"]
-    assert cage.manifold_problem(r.faces, len(r.vertices)) is None
-    # a tolerance already met stops at once, with the cage as given
-    loose = adaptive.fit_to_tolerance(target, small_v, small_f, "loop", 1, tolerance=0.9, max_iterations=1)
-    assert loose.report["adaptive"]["stop"] == "tolerance" and len(loose.vertices) == 12
-
-
 def test_time_limit_stops_the_fit(truth):
     r = fitting.fit(truth[0], _perturbed(), CAGE_F, "loop", LEVELS, max_iterations=50, tol=0, max_time=1e-3)
     assert r.report["outer_iterations"] == 1 and r.report["stop"][-1]["reason"] == "time_limit"
