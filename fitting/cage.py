@@ -35,7 +35,6 @@ from scipy.sparse.csgraph import connected_components
 import subdiv_jax as sj
 from subdiv_jax.errors import OptionError, OrientationError, SubdivError
 
-from .correspond import ClosestPoints
 from .errors import CageError
 from .targets import Target, triangulate
 

@@ -55,7 +55,6 @@ bounding-box diagonal), so the default weights do not depend on the scan's units
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
@@ -104,18 +103,27 @@ class Terms(eqx.Module):
 
 
 def residuals(x: Float[Array, "N 3"], terms: Terms):
-    """The residual blocks of :math:`E` (a tuple of arrays; ``E = sum of squares``)."""
+    """The residual blocks of :math:`E` (a tuple of arrays; ``E = sum of squares``).
+
+    Sums over the three corners and the three coordinates are written out: XLA on a CPU runs
+    reductions over a length-3 axis several times slower than the unrolled sums (this function
+    is applied, forward and transposed, at every conjugate-gradient step)."""
     refined = terms.plan(x)
-    q = jnp.einsum("mc,mcd->md", terms.bary, refined[terms.tri])
+    b, t = terms.bary, terms.tri
+    q = b[:, 0:1] * refined[t[:, 0]] + b[:, 1:2] * refined[t[:, 1]] + b[:, 2:3] * refined[t[:, 2]]
     d = q - terms.points
     e = refined - terms.near
     return (
-        terms.s_plane * jnp.sum(terms.normal * d, axis=-1),
+        terms.s_plane * _dot3(terms.normal, d),
         terms.s_point[:, None] * d,
-        terms.u_plane * jnp.sum(terms.near_normal * e, axis=-1),
+        terms.u_plane * _dot3(terms.near_normal, e),
         terms.u_point[:, None] * e,
         terms.s_fair * terms.laplacian(x - terms.x_ref),
     )
+
+
+def _dot3(a: Float[Array, "n 3"], b: Float[Array, "n 3"]) -> Float[Array, " n"]:
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
 def energy(x: Float[Array, "N 3"], args) -> Float[Array, ""]:

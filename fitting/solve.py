@@ -45,9 +45,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 import optimistix as optx
-import scipy.sparse as sp
 
-from subdiv_jax.errors import OptionError
 from subdiv_jax.stencil import Stencil
 
 from . import losses
@@ -199,13 +197,13 @@ def correspondences(problem: Problem, x: np.ndarray, candidates: int):
     )
     if problem.scan_index is not None:
         # exact closest points on the scan mesh, the plane normal to the distance direction
-        sp = problem.scan_index.query(refined, exact=False)
-        near = sp.points
+        onto_scan = problem.scan_index.query(refined, exact=False)
+        near = onto_scan.points
         e = refined - near
         en = np.linalg.norm(e, axis=1)
         flat = en <= 1e-12
         near_normal = np.where(
-            flat[:, None], problem.scan_normals[sp.face], e / np.where(flat, 1.0, en)[:, None]
+            flat[:, None], problem.scan_normals[onto_scan.face], e / np.where(flat, 1.0, en)[:, None]
         )
     else:
         _, j = problem.tree.query(refined, workers=-1)

@@ -6,6 +6,7 @@ device by a jit-compiled gather of those stencils, differentiable in the cage.
 
 from . import analysis, curves, errors, limit
 from .errors import SubdivError
+from .compilation_cache import use_compilation_cache
 from .evaluator import EvalStencil, Evaluator, evaluator
 from .mesh import Faces, as_faces
 from .plan import Plan, plan
@@ -30,4 +31,5 @@ __all__ = [
     "limit",
     "plan",
     "subdivide",
+    "use_compilation_cache",
 ]

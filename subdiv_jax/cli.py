@@ -8,7 +8,8 @@
 Exit status: 0 on success, 2 for bad input or usage (the message is one line,
 ``subdiv: error: ...``, on stderr), 130 when interrupted. A failed run leaves no output file
 behind and never changes an existing one: the output is written to a temporary file that replaces
-``OUT`` only when it is complete.
+``OUT`` only when it is complete. Compiled programs are kept in a per-user cache
+(:mod:`subdiv_jax.compilation_cache`; ``SUBDIV_JAX_CACHE=off`` switches it off).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import time
 import warnings
 from pathlib import Path
 
+from .compilation_cache import use_compilation_cache
 from .errors import FaceArityError, NonManifoldVertexWarning, OptionError, SubdivError
 
 PROG = "subdiv"
@@ -46,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_ERROR
+    use_compilation_cache()
     try:
         return args.run(args)
     except (SubdivError, OSError) as e:

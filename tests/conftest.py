@@ -3,6 +3,7 @@ float32 is tested by passing float32 cages (and in a subprocess with x64 off, th
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import jax
@@ -11,6 +12,9 @@ import pytest
 import trimesh
 
 jax.config.update("jax_enable_x64", True)
+# The CLI switches on the persistent compilation cache; tests run without it (its own test
+# switches it on in a subprocess).
+os.environ.setdefault("SUBDIV_JAX_CACHE", "off")
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 DATA = SHARED / "data"
