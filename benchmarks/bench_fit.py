@@ -8,8 +8,9 @@ repaired by the baseline) and Loop with 3 levels. Both fitted surfaces are then 
 baseline's own ``errors`` (igl exact point-mesh distances; 20,000 surface samples, seed 1), so the
 two tables compare like with like. Times: the baseline's 10 fit iterations; ours the whole
 ``fitting.fit`` call without the final report (plan, jit compilation, every outer iteration),
-and, in brackets, the same without the first outer iteration, which holds the jit compilation.
-Decimation is excluded for both.
+twice: *cold*, with an empty persistent compilation cache (a first run: XLA compiles), and *warm*,
+after ``jax.clear_caches()`` with that cache filled (a second run of the same sizes, as the
+``subdiv`` command does it: tracing, no XLA compilation). Decimation is excluded for both.
 
     python benchmarks/bench_fit.py                      # all meshes, cages 500 and 1000
     python benchmarks/bench_fit.py --meshes spot --cages 500 --json out.jsonl
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -49,10 +51,15 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(SHARED / "baselines"))
     sys.path.insert(0, str(ROOT))
     import fit_baseline as fb
+    import jax
     import trimesh
 
     import fitting
+    import subdiv_jax as sj
     from fitting.correspond import face_normals
+
+    cache = tempfile.TemporaryDirectory(prefix="bench_fit_xla_")  # empty: the first runs are cold
+    sj.use_compilation_cache(cache.name)
 
     rows = []
     for name in args.meshes:
@@ -67,20 +74,24 @@ def main(argv=None) -> int:
             base = fb.one_cage(str(path), vt, ft, points, diag, bnd, nv, args.points, 20_000, args.levels,
                                10, 1e-3, 1.0, "abs", "foot", 0, "loop")
             cv, cf, _ = fb.decimate_to_vertices(vt, ft, nv)
-            t0 = time.perf_counter()
-            ours = fitting.fit(target, cv, cf, "loop", args.levels, max_iterations=args.iterations, measure_result=False)
-            t_ours = time.perf_counter() - t0
+            times = []
+            for _ in ("cold", "warm"):
+                jax.clear_caches()
+                t0 = time.perf_counter()
+                ours = fitting.fit(target, cv, cf, "loop", args.levels, max_iterations=args.iterations,
+                                   measure_result=False)
+                times.append(time.perf_counter() - t0)
+            t_ours, t_warm = times
             hist = ours.report["history"]
-            steady = t_ours - hist[0]["seconds"] if len(hist) > 1 else float("nan")
             mine = fb.errors(points, vt, ft, ours.surface_vertices, np.asarray(ours.surface_faces), 20_000, diag, 0)
             row = dict(mesh=path.name, cage_V=len(cv), baseline=base["loop_fitted"], decimated=base["loop_decimated"],
-                       baseline_fit_s=base["t_fit_s"], ours=mine, ours_fit_s=t_ours, ours_after_first_s=steady,
-                       ours_first_iteration_s=hist[0]["seconds"], ours_iterations=len(hist),
+                       baseline_fit_s=base["t_fit_s"], ours=mine, ours_fit_s=t_ours, ours_warm_s=t_warm,
+                       ours_iterations=len(hist),
                        ours_solver_steps=ours.report["solver_steps"])
             rows.append(row)
             print(f"{path.name} cage {len(cv)}: baseline chamfer {base['loop_fitted']['chamfer_rms']:.3e} "
                   f"haus {base['loop_fitted']['hausdorff']:.3e} {base['t_fit_s']:.1f}s | ours chamfer "
-                  f"{mine['chamfer_rms']:.3e} haus {mine['hausdorff']:.3e} {t_ours:.1f}s", flush=True)
+                  f"{mine['chamfer_rms']:.3e} haus {mine['hausdorff']:.3e} {t_ours:.1f}s cold, {t_warm:.1f}s warm", flush=True)
             if args.json:
                 with open(args.json, "a") as fh:
                     fh.write(json.dumps(row) + "\n")
@@ -99,14 +110,14 @@ def print_tables(rows) -> None:
         print(f"| {r['mesh']} | {r['cage_V']} | {e3(d['chamfer_rms'])} / {e3(d['hausdorff'])} | "
               f"{e3(b['chamfer_rms'])} / {e3(b['hausdorff'])} | {r['baseline_fit_s']:.1f} s |")
     print("\nfitting.fit (Gauss-Newton, block-Jacobi normal CG):\n")
-    print("| mesh | cage V | fitted: Chamfer / Hausdorff | ratio to baseline: Chamfer / Hausdorff | fit time (without 1st iteration) | time ratio | outer its / solver steps |")
+    print("| mesh | cage V | fitted: Chamfer / Hausdorff | ratio to baseline: Chamfer / Hausdorff | fit time cold / warm | time ratio cold / warm | outer its / solver steps |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        o, b = r["ours"], r["baseline"]
+        o, b, t = r["ours"], r["baseline"], r["baseline_fit_s"]
         print(f"| {r['mesh']} | {r['cage_V']} | {e3(o['chamfer_rms'])} / {e3(o['hausdorff'])} | "
               f"{o['chamfer_rms'] / b['chamfer_rms']:.2f}x / {o['hausdorff'] / b['hausdorff']:.2f}x | "
-              f"{r['ours_fit_s']:.1f} s ({r['ours_after_first_s']:.1f} s) | "
-              f"{r['ours_fit_s'] / r['baseline_fit_s']:.1f}x | {r['ours_iterations']} / {r['ours_solver_steps']} |")
+              f"{r['ours_fit_s']:.1f} s / {r['ours_warm_s']:.1f} s | "
+              f"{r['ours_fit_s'] / t:.1f}x / {r['ours_warm_s'] / t:.1f}x | {r['ours_iterations']} / {r['ours_solver_steps']} |")
     print("\ntargets: Chamfer <= 0.67x, Hausdorff <= 0.5x, time <= 1x")
 
 
