@@ -63,8 +63,11 @@ class SolverSettings:
 
     solver: str = "gauss_newton"
     max_steps: int = 8  # optimistix steps per outer iteration
-    rtol: float = 1e-3  # optimistix's Cauchy termination, on the cage and the residuals
-    atol: float = 1e-7
+    # optimistix's Cauchy termination, per cage coordinate and on the residuals. The cage is in
+    # units of the scan's diagonal: steps below 1e-5 of it are noise, and a smaller atol makes
+    # the solve crawl along the directions where the energy is flat (tangential sliding).
+    rtol: float = 1e-3
+    atol: float = 1e-5
     cg_tol: float = 1e-3  # conjugate gradients stop at this fraction of the first right-hand side
     cg_max_steps: int = 200
 
