@@ -14,6 +14,7 @@ normals), :mod:`~fitting.cage` (initial cage by quadric decimation, repaired to 
 :mod:`~fitting.fit` (the entry point) and :mod:`~fitting.cli` (``subdiv fit``).
 """
 
+from .adaptive import fit_to_tolerance
 from .cage import decimate, initial_cage, repair
 from .errors import CageError, EmptyTargetError, FitError, SolverError
 from .fit import FitOptions, FitResult, fit
@@ -29,6 +30,7 @@ __all__ = [
     "Target",
     "decimate",
     "fit",
+    "fit_to_tolerance",
     "from_mesh",
     "from_points",
     "initial_cage",
