@@ -285,8 +285,12 @@ def _impl(*args, n_forward, shapes):
     return x
 
 
-stencil_apply_p.def_impl(jax.jit(_impl, static_argnames=("n_forward", "shapes")))
-mlir.register_lowering(stencil_apply_p, mlir.lower_fun(_impl, multiple_results=False))
+# Lowered through the jitted function: every application with the same table shapes then shares
+# one traced and lowered function in the module (a fit's solver applies the plan and its
+# transpose at a dozen places), instead of tracing the gathers again at each.
+_jitted_impl = jax.jit(_impl, static_argnames=("n_forward", "shapes"))
+stencil_apply_p.def_impl(_jitted_impl)
+mlir.register_lowering(stencil_apply_p, mlir.lower_fun(_jitted_impl, multiple_results=False))
 
 
 @stencil_apply_p.def_abstract_eval
