@@ -93,13 +93,6 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
         keep = rng.choice(len(pts), 20_000, replace=False)
         pts, err = pts[keep], err[keep]
     sv = np.asarray(surface_vertices, dtype=np.float64)
-    sf = triangulate(surface_faces)
-    cen = sv[sf].mean(axis=1)
-    if target.mesh is not None:
-        index = scan_index or ClosestPoints(*target.mesh)
-        face_err = index.query(cen, exact=False).distance / diag
-    else:
-        face_err = cloud_distance(target, cen) / diag
     cv = np.asarray(cage_vertices, dtype=np.float64)
     cf = triangulate(cage_faces)
     # A frame for the view: principal axes of the scan, longest upright, shortest towards us.
@@ -108,6 +101,14 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     frame = np.stack([vecs[:, 1], vecs[:, 0], vecs[:, 2]], axis=1)  # x: middle, y: depth, z: up
     to_view = lambda p: (np.asarray(p) - centre) @ frame
     pv, svv, cvv = to_view(pts), to_view(sv), to_view(cv)
+    sf = triangulate(surface_faces)
+    sf = sf[_facing_the_viewer(svv[sf])]
+    cen = sv[sf].mean(axis=1)
+    if target.mesh is not None:
+        index = scan_index or ClosestPoints(*target.mesh)
+        face_err = index.query(cen, exact=False).distance / diag
+    else:
+        face_err = cloud_distance(target, cen) / diag
     half = float(np.abs(svv).max()) * 1.02
     vmax = float(max(np.quantile(err, 0.995) if len(err) else 0, np.quantile(face_err, 0.995), 1e-12))
     cmap = plt.get_cmap("viridis")
@@ -138,6 +139,24 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
         fig.suptitle(title)
     _save_figure_atomically(fig, path)
     plt.close(fig)
+
+
+#: Direction towards the camera of the report's view (elevation 10 degrees, azimuth -90).
+_EYE = np.array([0.0, -np.cos(np.radians(10.0)), np.sin(np.radians(10.0))])
+
+
+def _facing_the_viewer(tris: np.ndarray) -> np.ndarray:
+    """Mask of the triangles ``[F, 3, 3]`` (view coordinates) that can be seen: back faces are
+    culled (half the polygons for matplotlib to sort and draw), the outside told by the sign of
+    the enclosed volume. A surface that encloses almost nothing (an open sheet) is kept whole."""
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    volume = np.einsum("ij,ij->", tris[:, 0], n) / 6.0
+    extent = np.ptp(tris.reshape(-1, 3), axis=0)
+    if abs(volume) < 1e-3 * np.prod(extent):
+        return np.ones(len(tris), dtype=bool)
+    facing = np.sign(volume) * (n @ _EYE)
+    # a margin keeps the faces at the silhouette, which the perspective view can still show
+    return facing > -0.2 * np.linalg.norm(n, axis=1)
 
 
 def _shade(tris: np.ndarray) -> np.ndarray:

@@ -366,3 +366,19 @@ def test_losses_robust_weights():
     assert np.allclose(losses.robust_weights(r, "geman_mcclure", 1.0), [1, 0.25, 0.01])
     with pytest.raises(sj_errors.OptionError):
         losses.robust_weights(r, "l1", 1.0)
+
+
+def test_report_picture_culls_back_faces_whatever_the_orientation():
+    from fitting.report import _EYE, _facing_the_viewer
+
+    sphere = trimesh.creation.icosphere(3)
+    tris = sphere.vertices[sphere.faces]
+    front = _facing_the_viewer(tris)
+    centroid_towards_eye = tris.mean(axis=1) @ _EYE
+    assert 0.5 < front.mean() < 0.75  # the near half, with a margin at the silhouette
+    assert np.all(centroid_towards_eye[front] > -0.35)
+    assert np.all(front[centroid_towards_eye > 0.2])
+    inside_out = tris[:, ::-1]  # reversed winding: the outside is still told by the volume
+    assert np.array_equal(_facing_the_viewer(inside_out), front)
+    sheet = np.array([[[0, 0, 0], [1, 0, 0], [0, 0, 1]], [[1, 0, 0], [1, 0, 1], [0, 0, 1.0]]])
+    assert _facing_the_viewer(sheet).all()  # encloses nothing: kept whole
