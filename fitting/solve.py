@@ -95,29 +95,23 @@ class BlockJacobiNormalCG(lx.AbstractLinearSolver):
     preconditioner ``blocks`` (``[N, 3, 3]``, an approximate inverse of the 3 x 3 diagonal blocks
     of ``A^T A`` for an unknown of shape ``[N, 3]``).
 
-    ``guess`` (``[N, 3]``, the last outer iteration's step: the cage keeps moving the same way)
-    starts the iteration at its best multiple ``a guess``, ``a = <g, A^T b> / <g, A^T A g>``
-    (one product more; ``a`` is about 0 when the guess does not help, as in the later
-    Gauss-Newton corrections).
-
-    ``lineax.Normal(lineax.CG(...))`` does the same without a preconditioner or a guess;
-    optimistix's Gauss-Newton and Levenberg-Marquardt pass no options to their linear solver, so
-    both travel in the solver itself.
+    ``lineax.Normal(lineax.CG(...))`` does the same without a preconditioner; optimistix's
+    Gauss-Newton and Levenberg-Marquardt pass no options to their linear solver, so the
+    preconditioner travels in the solver itself.
     """
 
     cg: lx.CG
     blocks: jax.Array
-    guess: jax.Array
 
     def init(self, operator, options):
         del options
         lin = lx.linearise(operator)
         normal = lx.TaggedLinearOperator(lin.transpose() @ lin, lx.positive_semidefinite_tag)
-        return self.cg.init(normal, {}), (lin.transpose(), normal)
+        return self.cg.init(normal, {}), lin.transpose()
 
     def compute(self, state, vector, options):
         del options
-        cg_state, (lin_t, normal) = state
+        cg_state, lin_t = state
         rhs = lin_t.mv(vector)
         blocks = self.blocks
         pre = lx.FunctionLinearOperator(
@@ -125,10 +119,7 @@ class BlockJacobiNormalCG(lx.AbstractLinearSolver):
             jax.eval_shape(lambda: rhs),
             lx.positive_semidefinite_tag,
         )
-        g = self.guess
-        curvature = jnp.sum(g * normal.mv(g))
-        a = jnp.where(curvature > 0, jnp.sum(g * rhs) / jnp.where(curvature > 0, curvature, 1.0), 0.0)
-        return self.cg.compute(cg_state, rhs, {"preconditioner": pre, "y0": a * g})
+        return self.cg.compute(cg_state, rhs, {"preconditioner": pre})
 
     def transpose(self, state, options):
         raise NotImplementedError("BlockJacobiNormalCG is not differentiated through")
@@ -141,12 +132,12 @@ class BlockJacobiNormalCG(lx.AbstractLinearSolver):
 
 
 @eqx.filter_jit
-def _least_squares(x0, terms, blocks, guess, cg_atol, settings: SolverSettings):
+def _least_squares(x0, terms, blocks, cg_atol, settings: SolverSettings):
     # The conjugate-gradient tolerance is absolute (``cg_atol``, a fraction of the first
     # right-hand side J^T r(x0), computed on the host), so that the later, small Gauss-Newton
     # corrections cost few iterations.
     cg = lx.CG(rtol=0.0, atol=cg_atol, max_steps=settings.cg_max_steps, stabilise_every=None)
-    linear = BlockJacobiNormalCG(cg, blocks, guess)
+    linear = BlockJacobiNormalCG(cg, blocks)
     if settings.solver == "gauss_newton":
         solver = optx.GaussNewton(rtol=settings.rtol, atol=settings.atol, linear_solver=linear)
     else:
@@ -323,10 +314,9 @@ def build_terms(problem: Problem, x: np.ndarray, c: dict, loop: LoopSettings, *,
 
 
 def inner_solve(x: np.ndarray, terms, blocks, settings: SolverSettings, loop: LoopSettings, robust,
-                cg_atol: float = 0.0, guess: np.ndarray | None = None):
+                cg_atol: float = 0.0):
     """One optimistix solve with frozen correspondences. Returns ``(x, result name, steps)``;
-    raises :class:`SolverError` on a failure (see :func:`check_result`). ``guess``: the
-    expected step (see :class:`BlockJacobiNormalCG`; default none)."""
+    raises :class:`SolverError` on a failure (see :func:`check_result`)."""
     x0 = jnp.asarray(x)
     if settings.solver == "bfgs":
         cs, cu = robust
@@ -334,8 +324,7 @@ def inner_solve(x: np.ndarray, terms, blocks, settings: SolverSettings, loop: Lo
         args = (terms, loop.robust, terms.s_plane * cs, terms.u_plane * cu)
         value, result, steps = _minimise(x0, args, settings, len(x) > BFGS_MAX_VERTICES)
     else:
-        guess = jnp.zeros_like(x0) if guess is None else jnp.asarray(guess)
-        value, result, steps = _least_squares(x0, terms, blocks, guess, jnp.asarray(cg_atol), settings)
+        value, result, steps = _least_squares(x0, terms, blocks, jnp.asarray(cg_atol), settings)
     check_result(result)
     return np.asarray(value, dtype=np.float64), result_name(result), int(steps)
 
@@ -366,7 +355,7 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
     """Outer iterations at one level (see the module docstring). Returns ``(x, stop_reason)``;
     appends one record per outer iteration to ``history``."""
     history = [] if history is None else history
-    previous = step = None
+    previous = None
     reason = "max_iterations"
     for it in range(loop.max_iterations):
         start = time.perf_counter()
@@ -379,9 +368,7 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
             _record(history, progress, level, it, loss, rms, c, "not run (converged)", 0, start)
             break
         previous = loss
-        x_before = x
-        x, result, steps = inner_solve(x, terms, blocks, settings, loop, robust, cg_atol * settings.cg_tol / 1e-3, step)
-        step = x - x_before
+        x, result, steps = inner_solve(x, terms, blocks, settings, loop, robust, cg_atol * settings.cg_tol / 1e-3)
         _record(history, progress, level, it, loss, rms, c, result, steps, start)
         if deadline is not None and time.perf_counter() > deadline:
             reason = "time_limit"
