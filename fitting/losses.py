@@ -66,8 +66,9 @@ from subdiv_jax.stencil import Stencil
 ROBUST_LOSSES = ("l2", "huber", "cauchy", "geman_mcclure")
 FAIRNESS_OF = ("displacement", "shape")
 
-#: Default weight ``tau`` of the point-to-point part of the scan-to-surface term.
-DEFAULT_TANGENT_WEIGHT = 0.01
+#: Default weight ``tau`` of the point-to-point part of the scan-to-surface term (against 0.01,
+#: it lowers the benchmark's Chamfer distance on five of its six cages by 1.5-6 %).
+DEFAULT_TANGENT_WEIGHT = 0.001
 #: Default weight ``sigma`` of the surface-to-scan term.
 DEFAULT_S2T_WEIGHT = 1.0
 #: Default fairness weight ``lambda``.
