@@ -203,17 +203,9 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
             )
             timings[f"plan_level_{level}_s"] = time.perf_counter() - t0
             final = i == len(schedule) - 1
+            shared = {k: getattr(options, k) for k in solve.LoopSettings.__dataclass_fields__ if k != "max_iterations"}
             loop = solve.LoopSettings(
-                tangent_weight=options.tangent_weight,
-                s2t_weight=options.s2t_weight,
-                s2t_point_weight=options.s2t_point_weight,
-                fairness=options.fairness,
-                fairness_of=options.fairness_of,
-                robust=options.robust,
-                robust_scale=None if options.robust_scale is None else options.robust_scale,
-                max_iterations=options.max_iterations if final else options.coarse_iterations,
-                tol=options.tol,
-                candidates=options.candidates,
+                **shared, max_iterations=options.max_iterations if final else options.coarse_iterations
             )
             if loop.max_iterations > 0:
                 x, reason = solve.solve_level(

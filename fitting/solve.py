@@ -75,18 +75,19 @@ class SolverSettings:
 
 @dataclass(frozen=True)
 class LoopSettings:
-    """Settings of the outer loop (see :class:`fitting.FitOptions` for their meaning)."""
+    """Settings of the outer loop: the fields of :class:`fitting.FitOptions` of the same names
+    (their meaning and defaults are there), with ``max_iterations`` of the level being fitted."""
 
-    tangent_weight: float = losses.DEFAULT_TANGENT_WEIGHT
-    s2t_weight: float = losses.DEFAULT_S2T_WEIGHT
-    s2t_point_weight: float = 0.0
-    fairness: float = losses.DEFAULT_FAIRNESS
-    fairness_of: str = "displacement"
-    robust: str = "l2"
-    robust_scale: float | None = None
-    max_iterations: int = 10
-    tol: float = 1e-3
-    candidates: int = 8
+    tangent_weight: float
+    s2t_weight: float
+    s2t_point_weight: float
+    fairness: float
+    fairness_of: str
+    robust: str
+    robust_scale: float | None
+    max_iterations: int
+    tol: float
+    candidates: int
 
 
 class BlockJacobiNormalCG(lx.AbstractLinearSolver):

@@ -5,8 +5,8 @@ device by a jit-compiled gather of those stencils, differentiable in the cage.
 """
 
 from . import analysis, curves, errors, limit
-from .errors import SubdivError
 from .compilation_cache import use_compilation_cache
+from .errors import SubdivError
 from .evaluator import EvalStencil, Evaluator, evaluator
 from .mesh import Faces, as_faces
 from .plan import Plan, plan
