@@ -8,8 +8,8 @@ finds *footpoints*: for fixed ``(triangle, barycentric)`` pairs a footpoint on t
 Two kinds of query:
 
 * **exact** (the default): libigl's axis-aligned bounding-box tree (``igl.AABB``), built on the
-  first exact query; its triangle is then projected once more here (below) for the barycentric
-  coordinates. Measured against the candidate search below with 8 candidates
+  first exact query; the barycentric coordinates come from its closest point (a degenerate
+  triangle's from the projection below). Measured against the candidate search below with 8 candidates
   (``benchmarks/bench_closest.py``, the two queries of a fitting iteration on three scans):
   1.5-2.9x faster on five of six, 0.81x on the sixth, and exact where the candidates missed by
   up to 2.3e-4 of the diagonal. (It replaced the candidate search's certification rounds.)
@@ -27,6 +27,7 @@ back to the nearest of their edges' points.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,6 +128,24 @@ def _project_chunk(p, a, b, c):
     return np.stack(w), best
 
 
+def _barycentric(q: np.ndarray, corners: np.ndarray):
+    """``(bary [M, 3], flat [M])``: the barycentric coordinates of points ``q [M, 3]`` lying on
+    triangles ``corners [M, 3, 3]`` (clipped to the triangle), and which triangles are too
+    degenerate for them."""
+    a = corners[:, 0]
+    e1, e2, d = corners[:, 1] - a, corners[:, 2] - a, q - a
+    d00, d01, d11 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    r0, r1 = (d * e1).sum(1), (d * e2).sum(1)
+    det = d00 * d11 - d01 * d01
+    flat = ~(det > 1e-12 * d00 * d11)
+    det = np.where(flat, 1.0, det)
+    s = np.clip((d11 * r0 - d01 * r1) / det, 0.0, 1.0)
+    t = np.clip((d00 * r1 - d01 * r0) / det, 0.0, 1.0)
+    total = np.maximum(s + t, 1.0)
+    s, t = s / total, t / total
+    return np.stack([1.0 - s - t, s, t], axis=1), flat
+
+
 class ClosestPoints:
     """An index of a triangle mesh for closest-point queries (see the module docstring).
 
@@ -142,7 +161,6 @@ class ClosestPoints:
         if self.triangles.ndim != 2 or self.triangles.shape[1] != 3 or len(self.triangles) == 0:
             raise ValueError(f"triangles must be a non-empty [F, 3] array, got {self.triangles.shape}")
         self.k = int(k)
-        self._corners = self.vertices[self.triangles]  # [F, 3, 3]
         self._aabb = None
         self._tiers = None
 
@@ -156,12 +174,23 @@ class ClosestPoints:
 
                 self._aabb = igl.AABB()
                 self._aabb.init(self.vertices, self.triangles)
-            face = np.asarray(self._aabb.squared_distance(self.vertices, self.triangles, p)[1], dtype=np.int64)
-            bary, d2 = _project(p, self._corners[face])
+            d2, face, closest = self._aabb.squared_distance(self.vertices, self.triangles, p)
+            face = np.asarray(face, dtype=np.int64)
+            d2 = np.maximum(np.asarray(d2, dtype=np.float64), 0.0)
+            corners = self.vertices[self.triangles[face]]
+            bary, flat = _barycentric(np.asarray(closest), corners)
+            if flat.any():  # degenerate triangles: their nearest edge point
+                bary[flat], d2[flat] = _project(p[flat], corners[flat])
         else:
             face, bary, d2 = self._nearest_candidates(p)
-        closest = np.einsum("mi,mij->mj", bary, self._corners[face])
+            corners = self._corners[face]
+        closest = np.einsum("mi,mij->mj", bary, corners)
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
+
+    @functools.cached_property
+    def _corners(self) -> np.ndarray:
+        """``[F, 3, 3]`` the triangles' corners (the candidate search's)."""
+        return self.vertices[self.triangles]
 
     def _nearest_candidates(self, p):
         """``(face [M], bary [M, 3], d2 [M])``: the best projection onto the ``k`` triangles of

@@ -12,15 +12,22 @@ energy is therefore a quadratic whose minimiser is the solution of its normal eq
     \\qquad T = I_3 \\otimes S,
 
 where ``G [3K, 3K]`` and ``g [3K]`` gather the rows at the refined vertices: a scan point adds
-``b_ia b_ib (w_plane n n^T + w_point I)`` between the corners ``a, b`` of its triangle, a refined
-vertex ``u_plane m m^T + u_point I`` on itself. ``G``'s sparsity is the refined mesh's (corner
-pairs of its triangles), fixed for a level, so an iteration sums its rows' weights into that
-pattern (``np.bincount``) and pulls the six distinct ``K x K`` blocks back to the cage with two
-sparse products each (through the plan's per-level factors instead: 11% faster on spot at 500
-vertices, Loop x3, not worth a second path); the ``3N x 3N`` system is factorised by SuperLU
-(:data:`SPD_FACTOR`). This is the exact minimiser of what the
-Gauss-Newton solve with conjugate gradients approaches in several steps, on the host, with no
-program to trace or compile (measured in ``benchmarks/README.md``, ``bench_fit.py``).
+``h = w_plane n n^T + w_point I`` between the corners of its triangle (barycentric ``b``), a
+refined vertex ``u = u_plane m m^T + u_point I`` on itself. The six distinct ``N x N`` blocks
+``T^T G T`` are assembled as two weighted Gram matrices:
+
+* scan points: ``C^T diag(h_cd) C`` with ``C = B S [M, N]`` (``B`` the barycentric rows), two
+  blocks at a time as the real and imaginary parts of one complex product, the points split
+  between two threads (:mod:`fitting.threads`; scipy's sparse products release the GIL);
+* refined vertices: ``S^T diag(u_cd) S`` for all six at once as one product ``P u`` with a fixed
+  matrix ``P`` built per level, whose rows are the upper-triangle entries of ``S^T S`` and whose
+  columns the refined vertices (``P[(i, j), k] = S[k, i] S[k, j]``).
+
+On spot's 500-vertex cage (Loop x3, 20,000 points) this assembly takes 0.09 s against 0.25 s
+for six ``S^T G S`` products over the refined mesh's pattern (``benchmarks/README.md``). The
+``3N x 3N`` system is factorised by SuperLU (:data:`SPD_FACTOR`). This is the exact minimiser of
+what the Gauss-Newton solve with conjugate gradients approaches in several steps, on the host,
+with no program to trace or compile.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .errors import SolverError
+from .threads import pool
 
 #: SuperLU told the matrix is symmetric positive definite: a symmetric ordering and no pivoting.
 #: On the bunny's 5,077-vertex cage (Loop x3, 100k points: 15,231 unknowns, 1.8M non-zeros) it
@@ -38,31 +46,25 @@ from .errors import SolverError
 SPD_FACTOR = dict(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
 
 
+#: The six distinct entries ``(c, d)``, ``c <= d``, of a symmetric 3 x 3 weight, in block order.
+PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
 class DirectSolver:
     """The normal equations of one level's outer iterations (module docstring).
 
     Built once per level from a :class:`fitting.solve.Problem`: ``S``, the fairness matrix and
-    the sparsity of ``G``, which is fixed (the corner pairs of the refined triangles and the
-    diagonal), so that each iteration only sums its rows' weights into that pattern.
+    the refined vertices' product matrix ``P``, so that an iteration pays for its scan points'
+    products, one ``P u`` and the factorisation.
     """
 
     def __init__(self, problem):
         self.points = problem.points
         self.s = problem.s_t.T.tocsr()  # [K, N]
+        self.s.sort_indices()
         self.s_t = problem.s_t
         self.lap = problem.lap_t_lap
-        k = self.s.shape[0]
-        tri = problem.refined_faces
-        rows = np.concatenate([np.repeat(tri, 3, axis=1).ravel(), np.arange(k)])
-        cols = np.concatenate([np.tile(tri, (1, 3)).ravel(), np.arange(k)])
-        pattern = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(k, k))
-        pattern.sum_duplicates()
-        pattern.sort_indices()
-        self.indptr, self.indices = pattern.indptr, pattern.indices
-        keys = np.repeat(np.arange(k, dtype=np.int64), np.diff(pattern.indptr)) * k + pattern.indices
-        slot = np.searchsorted(keys, rows.astype(np.int64) * k + cols)
-        self.corner_slots = slot[: 9 * len(tri)].reshape(-1, 3, 3)  # [F, 3, 3] slot of corner pair (a, b)
-        self.diagonal_slots = slot[9 * len(tri):]  # [K]
+        self.pattern, self.products, self.upper_of = _row_products(self.s)
 
     def minimiser(self, c: dict, weights) -> np.ndarray:
         """``x [N, 3]`` minimising the frozen energy of correspondences ``c`` (from
@@ -72,32 +74,26 @@ class DirectSolver:
             SolverError: the normal equations are singular (no scan rows, no fairness).
         """
         k, n = self.s.shape
-        eye = np.eye(3)
-        nn, mm = c["normal"], c["near_normal"]
-        h = weights.w_plane[:, None, None] * nn[:, :, None] * nn[:, None, :] + weights.w_point[:, None, None] * eye
-        u = weights.u_plane[:, None, None] * mm[:, :, None] * mm[:, None, :] + weights.u_point[:, None, None] * eye
-        bary, tri = c["bary"], c["tri"]
-        slots = self.corner_slots[c["face"]].ravel()
-        pair = (bary[:, :, None] * bary[:, None, :]).reshape(len(bary), 9)
-        size = len(self.indices)
+        m = len(c["bary"])
+        h = _weights(weights.w_plane, weights.w_point, c["normal"])  # [M, 6]
+        u = _weights(weights.u_plane, weights.u_point, c["near_normal"])  # [K, 6]
+        bary_rows = sp.csr_matrix((c["bary"].ravel(), c["tri"].ravel(), np.arange(0, 3 * m + 1, 3)), shape=(m, k))
+        rows = (bary_rows @ self.s).tocsr()  # C [M, N]
+        scan = _weighted_grams(rows, h)
+        surface = (self.products @ u)[self.upper_of]  # [nnz(S^T S), 6]
         blocks = [[None] * 3 for _ in range(3)]
-        for ci in range(3):
-            for di in range(ci, 3):
-                data = np.bincount(slots, weights=(pair * h[:, ci, di, None]).ravel(), minlength=size)
-                data[self.diagonal_slots] += u[:, ci, di]
-                g = sp.csr_matrix((data, self.indices, self.indptr), shape=(k, k))
-                block = self.s_t @ (g @ self.s)
-                if ci == di:
-                    block = block + weights.fair * self.lap
-                blocks[ci][di] = block
-                if ci != di:
-                    blocks[di][ci] = block.T
+        for j, (ci, di) in enumerate(PAIRS):
+            refined = sp.csr_matrix((surface[:, j], self.pattern.indices, self.pattern.indptr), shape=(n, n))
+            block = scan[j] + refined
+            if ci == di:
+                block = block + weights.fair * self.lap
+            blocks[ci][di] = block
+            if ci != di:
+                blocks[di][ci] = block.T
         h_mat = sp.bmat(blocks, format="csc")  # [3N, 3N], unknown c * N + vertex
-        hp = np.einsum("mcd,md->mc", h, self.points)
-        g_vec = np.stack([np.bincount(tri.ravel(), weights=(bary * hp[:, ci, None]).ravel(), minlength=k)
-                          for ci in range(3)], axis=1)
-        g_vec += np.einsum("kcd,kd->kc", u, c["near"])
-        rhs = (self.s_t @ g_vec + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
+        hp = _apply(h, self.points)
+        up = _apply(u, c["near"])
+        rhs = (rows.T @ hp + self.s_t @ up + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
         ridge = 1e-12 * max(float(h_mat.diagonal().mean()), 1e-300)
         h_mat = h_mat + sp.diags(np.full(3 * n, ridge), format="csc")
         try:
@@ -107,3 +103,73 @@ class DirectSolver:
         if not np.all(np.isfinite(x)):
             raise SolverError("the direct solve failed: its normal equations are singular")
         return x.reshape(3, n).T
+
+
+def _weights(plane: np.ndarray, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """``[R, 6]``: the :data:`PAIRS` entries of ``plane n n^T + point I`` for rows ``R``."""
+    out = np.empty((len(plane), 6))
+    for j, (ci, di) in enumerate(PAIRS):
+        out[:, j] = plane * normal[:, ci] * normal[:, di] + (point if ci == di else 0.0)
+    return out
+
+
+def _apply(w: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``[R, 3]``: the symmetric weights ``w [R, 6]`` (:data:`PAIRS`) times vectors ``v [R, 3]``."""
+    full = np.empty((len(w), 3, 3))
+    for j, (ci, di) in enumerate(PAIRS):
+        full[:, ci, di] = full[:, di, ci] = w[:, j]
+    return np.einsum("rcd,rd->rc", full, v)
+
+
+def _weighted_grams(rows: sp.csr_matrix, w: np.ndarray) -> list:
+    """``[sum_r w[r, j] rows_r^T rows_r for j in range(6)]`` (each ``[N, N]`` csr) of the rows
+    ``[R, N]``: columns paired as complex weights, the rows halved between the two threads."""
+    half = rows.shape[0] // 2
+    parts = [(rows[:half], w[:half]), (rows[half:], w[half:])]
+    first, second = pool().map(_complex_grams, parts)
+    out = []
+    for a, b in zip(first, second):
+        total = a + b
+        out += [total.real.tocsr(), total.imag.tocsr()]
+    return out
+
+
+def _complex_grams(part) -> list:
+    rows, w = part
+    rows = rows.astype(np.complex128)
+    rows_t = rows.T.tocsr()
+    counts = np.diff(rows.indptr)
+    out = []
+    for j in range(0, 6, 2):
+        scale = np.repeat(w[:, j] + 1j * w[:, j + 1], counts)
+        scaled = sp.csr_matrix((rows.data * scale, rows.indices, rows.indptr), shape=rows.shape)
+        out.append(rows_t @ scaled)
+    return out
+
+
+def _row_products(s: sp.csr_matrix):
+    """``(pattern, P, upper_of)`` for ``S^T diag(u) S`` of ``S [K, N]`` (sorted indices):
+    ``pattern`` the csr ``[N, N]`` pattern of ``S^T S``; ``P [nnz, K]`` with ``(P u)[e]`` the
+    entry ``e = (i, j)``, ``i <= j``, of ``S^T diag(u) S`` (zero at ``i > j``); ``upper_of[e]``
+    the entry ``(min, max)`` of ``e``, so ``(P u)[upper_of]`` is every entry."""
+    k, n = s.shape
+    pattern = (s.T @ s).tocsr()
+    pattern.sort_indices()
+    rows_of = np.repeat(np.arange(n, dtype=np.int64), np.diff(pattern.indptr))
+    keys = rows_of * n + pattern.indices
+    lo, hi = np.minimum(rows_of, pattern.indices), np.maximum(rows_of, pattern.indices)
+    upper_of = np.searchsorted(keys, lo * n + hi)
+    counts = np.diff(s.indptr)
+    pairs = counts * (counts + 1) // 2
+    indptr = np.concatenate([[0], np.cumsum(pairs)])
+    slots = np.empty(indptr[-1], dtype=np.int64)
+    data = np.empty(indptr[-1])
+    for length in np.unique(counts):
+        r = np.flatnonzero(counts == length)
+        a, b = np.triu_indices(length)
+        at = s.indptr[r][:, None]
+        where = (indptr[r][:, None] + np.arange(len(a))).ravel()
+        slots[where] = np.searchsorted(keys, (s.indices[at + a].astype(np.int64) * n + s.indices[at + b]).ravel())
+        data[where] = (s.data[at + a] * s.data[at + b]).ravel()
+    products_t = sp.csr_matrix((data, slots, indptr), shape=(k, len(keys)))  # P^T [K, nnz]
+    return pattern, products_t.T, upper_of

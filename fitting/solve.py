@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import contextlib
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import equinox as eqx
@@ -55,6 +54,7 @@ from subdiv_jax.stencil import Stencil
 from . import direct, losses
 from .correspond import ClosestPoints, face_normals
 from .errors import SolverError
+from .threads import pool
 
 SOLVERS = ("gauss_newton", "levenberg_marquardt", "bfgs", "direct")
 #: Above this many cage vertices ``solver="bfgs"`` uses L-BFGS (dense BFGS needs (3N)^2 floats).
@@ -199,19 +199,18 @@ def correspondences(problem: Problem, x: np.ndarray, candidates: int | None):
     faces = problem.refined_faces
     # The two searches are independent and numpy and scipy release the GIL: on two idle cores
     # running them side by side saves a fifth of the time.
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        scan_side = None
-        if problem.scan_index is not None:
-            scan_side = pool.submit(problem.scan_index.query, refined)
-        index = ClosestPoints(refined, faces, k=candidates or 1)
-        fp = index.query(problem.points, exact=candidates is None)
-        onto_scan = None if scan_side is None else scan_side.result()
+    scan_side = None
+    if problem.scan_index is not None:
+        scan_side = pool().submit(problem.scan_index.query, refined)
+    index = ClosestPoints(refined, faces, k=candidates or 1)
+    fp = index.query(problem.points, exact=candidates is None)
+    onto_scan = None if scan_side is None else scan_side.result()
     d = problem.points - fp.points
     dist = np.linalg.norm(d, axis=1)
     on_surface = dist <= 1e-12
-    normal = np.where(
-        on_surface[:, None], face_normals(refined, faces)[fp.face], d / np.where(on_surface, 1.0, dist)[:, None]
-    )
+    normal = d / np.where(on_surface, 1.0, dist)[:, None]
+    if on_surface.any():  # no distance direction: the triangle's normal
+        normal[on_surface] = face_normals(refined, faces[fp.face[on_surface]])
     if problem.scan_index is not None:
         # exact closest points on the scan mesh, the plane normal to the distance direction
         near = onto_scan.points
