@@ -54,17 +54,16 @@ class DirectSolver:
     """The normal equations of one level's outer iterations (module docstring).
 
     Built once per level from a :class:`fitting.solve.Problem`: ``S``, the fairness matrix and
-    the refined vertices' product matrix ``P``, so that an iteration pays for its scan points'
+    the refined vertices' :class:`FixedGrams`, so that an iteration pays for its scan points'
     products, one ``P u`` and the factorisation.
     """
 
     def __init__(self, problem):
         self.points = problem.points
         self.s = problem.s_t.T.tocsr()  # [K, N]
-        self.s.sort_indices()
         self.s_t = problem.s_t
         self.lap = problem.lap_t_lap
-        self.pattern, self.products, self.upper_of = _row_products(self.s)
+        self.refined = FixedGrams(self.s)
 
     def minimiser(self, c: dict, weights) -> np.ndarray:
         """``x [N, 3]`` minimising the frozen energy of correspondences ``c`` (from
@@ -75,37 +74,47 @@ class DirectSolver:
         """
         k, n = self.s.shape
         m = len(c["bary"])
-        h = _weights(weights.w_plane, weights.w_point, c["normal"])  # [M, 6]
-        u = _weights(weights.u_plane, weights.u_point, c["near_normal"])  # [K, 6]
+        h = symmetric_weights(weights.w_plane, weights.w_point, c["normal"])  # [M, 6]
+        u = symmetric_weights(weights.u_plane, weights.u_point, c["near_normal"])  # [K, 6]
         bary_rows = sp.csr_matrix((c["bary"].ravel(), c["tri"].ravel(), np.arange(0, 3 * m + 1, 3)), shape=(m, k))
         rows = (bary_rows @ self.s).tocsr()  # C [M, N]
-        scan = _weighted_grams(rows, h)
-        surface = (self.products @ u)[self.upper_of]  # [nnz(S^T S), 6]
-        blocks = [[None] * 3 for _ in range(3)]
-        for j, (ci, di) in enumerate(PAIRS):
-            refined = sp.csr_matrix((surface[:, j], self.pattern.indices, self.pattern.indptr), shape=(n, n))
-            block = scan[j] + refined
-            if ci == di:
-                block = block + weights.fair * self.lap
-            blocks[ci][di] = block
-            if ci != di:
-                blocks[di][ci] = block.T
-        h_mat = sp.bmat(blocks, format="csc")  # [3N, 3N], unknown c * N + vertex
+        grams = [a + b for a, b in zip(weighted_grams(rows, h), self.refined(u))]
+        h_mat = block_matrix(grams, weights.fair * self.lap)
         hp = _apply(h, self.points)
         up = _apply(u, c["near"])
         rhs = (rows.T @ hp + self.s_t @ up + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
         ridge = 1e-12 * max(float(h_mat.diagonal().mean()), 1e-300)
-        h_mat = h_mat + sp.diags(np.full(3 * n, ridge), format="csc")
-        try:
-            x = spla.splu(h_mat, **SPD_FACTOR).solve(rhs)
-        except RuntimeError as err:  # SuperLU: "Factor is exactly singular"
-            raise SolverError(f"the direct solve failed: {err}") from None
-        if not np.all(np.isfinite(x)):
-            raise SolverError("the direct solve failed: its normal equations are singular")
+        x = spd_solve(h_mat + sp.diags(np.full(3 * n, ridge), format="csc"), rhs)
         return x.reshape(3, n).T
 
 
-def _weights(plane: np.ndarray, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
+def spd_solve(matrix: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
+    """``matrix^-1 rhs`` of a symmetric positive definite sparse matrix (SuperLU, :data:`SPD_FACTOR`).
+
+    Raises:
+        SolverError: the factorisation failed or gave non-finite values (a singular matrix).
+    """
+    try:
+        x = spla.splu(sp.csc_matrix(matrix), **SPD_FACTOR).solve(rhs)
+    except RuntimeError as err:  # SuperLU: "Factor is exactly singular"
+        raise SolverError(f"the direct solve failed: {err}") from None
+    if not np.all(np.isfinite(x)):
+        raise SolverError("the direct solve failed: its normal equations are singular")
+    return x
+
+
+def block_matrix(grams: list, diagonal=None) -> sp.csc_matrix:
+    """``[3N, 3N]`` (unknown ``c * N + vertex``) from the six :data:`PAIRS` blocks ``[N, N]``,
+    ``diagonal`` (an ``[N, N]`` matrix, if given) added to the three diagonal ones."""
+    blocks = [[None] * 3 for _ in range(3)]
+    for block, (ci, di) in zip(grams, PAIRS):
+        blocks[ci][di] = block + diagonal if ci == di and diagonal is not None else block
+        if ci != di:
+            blocks[di][ci] = block.T
+    return sp.bmat(blocks, format="csc")
+
+
+def symmetric_weights(plane: np.ndarray, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """``[R, 6]``: the :data:`PAIRS` entries of ``plane n n^T + point I`` for rows ``R``."""
     out = np.empty((len(plane), 6))
     for j, (ci, di) in enumerate(PAIRS):
@@ -121,7 +130,7 @@ def _apply(w: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.einsum("rcd,rd->rc", full, v)
 
 
-def _weighted_grams(rows: sp.csr_matrix, w: np.ndarray) -> list:
+def weighted_grams(rows: sp.csr_matrix, w: np.ndarray) -> list:
     """``[sum_r w[r, j] rows_r^T rows_r for j in range(6)]`` (each ``[N, N]`` csr) of the rows
     ``[R, N]``: columns paired as complex weights, the rows halved between the two threads."""
     half = rows.shape[0] // 2
@@ -147,29 +156,38 @@ def _complex_grams(part) -> list:
     return out
 
 
-def _row_products(s: sp.csr_matrix):
-    """``(pattern, P, upper_of)`` for ``S^T diag(u) S`` of ``S [K, N]`` (sorted indices):
-    ``pattern`` the csr ``[N, N]`` pattern of ``S^T S``; ``P [nnz, K]`` with ``(P u)[e]`` the
-    entry ``e = (i, j)``, ``i <= j``, of ``S^T diag(u) S`` (zero at ``i > j``); ``upper_of[e]``
-    the entry ``(min, max)`` of ``e``, so ``(P u)[upper_of]`` is every entry."""
-    k, n = s.shape
-    pattern = (s.T @ s).tocsr()
-    pattern.sort_indices()
-    rows_of = np.repeat(np.arange(n, dtype=np.int64), np.diff(pattern.indptr))
-    keys = rows_of * n + pattern.indices
-    lo, hi = np.minimum(rows_of, pattern.indices), np.maximum(rows_of, pattern.indices)
-    upper_of = np.searchsorted(keys, lo * n + hi)
-    counts = np.diff(s.indptr)
-    pairs = counts * (counts + 1) // 2
-    indptr = np.concatenate([[0], np.cumsum(pairs)])
-    slots = np.empty(indptr[-1], dtype=np.int64)
-    data = np.empty(indptr[-1])
-    for length in np.unique(counts):
-        r = np.flatnonzero(counts == length)
-        a, b = np.triu_indices(length)
-        at = s.indptr[r][:, None]
-        where = (indptr[r][:, None] + np.arange(len(a))).ravel()
-        slots[where] = np.searchsorted(keys, (s.indices[at + a].astype(np.int64) * n + s.indices[at + b]).ravel())
-        data[where] = (s.data[at + a] * s.data[at + b]).ravel()
-    products_t = sp.csr_matrix((data, slots, indptr), shape=(k, len(keys)))  # P^T [K, nnz]
-    return pattern, products_t.T, upper_of
+class FixedGrams:
+    """``S^T diag(u_j) S`` for a fixed ``S [K, N]`` and any six weight columns ``u [K, 6]``, as one
+    product ``P u`` (module docstring): ``P [nnz, K]`` holds ``S[k, i] S[k, j]`` at the entry
+    ``(i, j)``, ``i <= j``, of the pattern of ``S^T S``; ``upper_of`` maps every entry to its
+    ``(min, max)`` one, so ``(P u)[upper_of]`` fills both triangles."""
+
+    def __init__(self, s: sp.csr_matrix):
+        s = sp.csr_matrix(s)
+        s.sort_indices()
+        k, n = s.shape
+        self.pattern = (s.T @ s).tocsr()
+        self.pattern.sort_indices()
+        rows_of = np.repeat(np.arange(n, dtype=np.int64), np.diff(self.pattern.indptr))
+        keys = rows_of * n + self.pattern.indices
+        lo, hi = np.minimum(rows_of, self.pattern.indices), np.maximum(rows_of, self.pattern.indices)
+        self.upper_of = np.searchsorted(keys, lo * n + hi)
+        counts = np.diff(s.indptr)
+        indptr = np.concatenate([[0], np.cumsum(counts * (counts + 1) // 2)])
+        slots = np.empty(indptr[-1], dtype=np.int64)
+        data = np.empty(indptr[-1])
+        for length in np.unique(counts):
+            r = np.flatnonzero(counts == length)
+            a, b = np.triu_indices(length)
+            at = s.indptr[r][:, None]
+            where = (indptr[r][:, None] + np.arange(len(a))).ravel()
+            slots[where] = np.searchsorted(keys, (s.indices[at + a].astype(np.int64) * n + s.indices[at + b]).ravel())
+            data[where] = (s.data[at + a] * s.data[at + b]).ravel()
+        self.products = sp.csr_matrix((data, slots, indptr), shape=(k, len(keys))).T  # P [nnz, K] (csc)
+
+    def __call__(self, u: np.ndarray) -> list:
+        """The six ``[N, N]`` csr matrices ``S^T diag(u[:, j]) S``."""
+        n = self.pattern.shape[0]
+        values = (self.products @ u)[self.upper_of]
+        return [sp.csr_matrix((values[:, j], self.pattern.indices, self.pattern.indptr), shape=(n, n))
+                for j in range(u.shape[1])]

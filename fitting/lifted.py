@@ -28,8 +28,9 @@ blocks are eliminated first (the Schur complement): the reduced system over the 
     \\qquad P_i = a_i I_3 - a_i^2 T_i D_i^{-1} T_i^T
 
 (``w_i`` the point's weights on the cage, ``g`` the gradients, ``D_i`` damped by ``mu`` too), a
-sparse ``3N x 3N`` matrix (six sparse products ``W^T diag(.) W``) factorised by scipy's SuperLU
-(COLAMD ordering) on the host; then
+sparse ``3N x 3N`` matrix (the six blocks as weighted Gram products of ``W``,
+:func:`fitting.direct.weighted_grams`) factorised by SuperLU as a symmetric positive definite
+matrix (:func:`fitting.direct.spd_solve`) on the host; then
 ``delta_i = -D_i^{-1} (g_i + a_i T_i^T (W delta X)_i)``.
 Marquardt's scaling (``mu`` times the diagonal); before a trial step is judged its
 footpoints are **polished**: one Newton step of every footpoint alone (the trial cage fixed, the
@@ -54,10 +55,11 @@ derivatives and walking run on the device (jitted, padded to size buckets: nothi
 per iteration); the loop around them, the sparse assembly and factorisation are numpy/scipy on
 the host.
 
-The reduced solve, measured on spot at 502 vertices (``3N = 1506``, 197k non-zeros, on the
-shared 2-core machine): SuperLU with COLAMD 0.12 s, with MMD_AT_PLUS_A 0.43 s, dense Cholesky
-1.5 s, Jacobi-preconditioned CG 0.28 s to a relative 1e-6 (469 iterations: the tangential
-directions are nearly singular) and 0.39 s to 1e-10.
+The reduced solve on spot at 502 vertices (``3N = 1506``, 197k non-zeros): SuperLU in
+symmetric mode 0.038 s, with COLAMD and partial pivoting 0.043 s (``bench_lifted_iteration.py``,
+the two in one run); earlier, on the loaded machine, dense Cholesky took 1.5 s and
+Jacobi-preconditioned CG 0.28 s to a relative 1e-6 (469 iterations: the tangential directions
+are nearly singular) and 0.39 s to 1e-10.
 
 The per-iteration **energy** (``energy_history``) is what the alternating method records too:
 ``mean_i d(p_i, surface)^2 + sigma * mean_k d_k^2`` measured on the written surface by the same
@@ -71,11 +73,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 import subdiv_jax as sj
 
-from . import limit_surface, losses, solve
+from . import direct, limit_surface, losses, solve
 
 #: Starting Levenberg-Marquardt damping (relative to the diagonal).
 INITIAL_DAMPING = 1e-4
@@ -120,6 +121,7 @@ class LiftedProblem:
         self.surface = solve.Problem(plan=self.plan, cage_faces=self.plan.info.faces[0].as_array(),
                                      points=points, normals=normals, tree=tree, scan_index=scan_index)
         self.s_lim = self.plan.matrix().tocsr()
+        self.limit_grams = direct.FixedGrams(self.s_lim)
         self.lap_t_lap = self.surface.lap_t_lap
 
     def footpoints(self, c: dict):
@@ -230,15 +232,7 @@ def _linearise(problem: LiftedProblem, x, r, weights, c, s: LiftedSettings) -> d
     s_lim = problem.s_lim
     lap = (fair * problem.lap_t_lap).tocsr()
     data = (wmat.T @ sp.diags(a) @ wmat + lap).tocsr()
-    blocks = [[None] * 3 for _ in range(3)]
-    for i in range(3):
-        for j in range(i, 3):
-            coef = b_plane * mm[:, i] * mm[:, j] + (b_point if i == j else 0.0)
-            blk = (s_lim.T @ sp.diags(coef) @ s_lim).tocsr()
-            blocks[i][j] = blk + data if i == j else blk
-            if i != j:
-                blocks[j][i] = blk.T
-    h_xx = sp.bmat(blocks, format="csc")  # [3N, 3N], unknown c * N + vertex
+    h_xx = direct.block_matrix(problem.limit_grams(direct.symmetric_weights(b_plane, b_point, mm)), data)
     grad = wmat.T @ (a[:, None] * r) + s_lim.T @ (b_plane[:, None] * plane[:, None] * mm + b_point[:, None] * e)
     grad += lap @ (x - x_ref)
     hess_uv = a[:, None, None] * np.einsum("mci,mcj->mij", t, t)  # D_i [M, 2, 2]
@@ -264,16 +258,12 @@ def _step(problem: LiftedProblem, lin: dict, mu: float):
     t_dinv = np.einsum("mci,mij->mcj", t, d_inv)  # [M, 3, 2]
     # B_i D_i^-1 B_i^T = (w_i w_i^T) (x) a_i^2 T_i D_i^-1 T_i^T: six products W^T diag(.) W
     e = (a**2)[:, None, None] * np.einsum("mcj,mdj->mcd", t_dinv, t)
-    blocks = [[None] * 3 for _ in range(3)]
-    for i in range(3):
-        for j in range(i, 3):
-            blocks[i][j] = wmat.T @ sp.diags(e[:, i, j]) @ wmat
-            if i != j:
-                blocks[j][i] = blocks[i][j].T
-    reduced = lin["h_xx"] - sp.bmat(blocks, format="csc") + sp.diags(mu * lin["h_diag"] + lin["ridge"])
+    e6 = np.stack([e[:, ci, di] for ci, di in direct.PAIRS], axis=1)
+    eliminated = direct.block_matrix(direct.weighted_grams(wmat, e6))
+    reduced = lin["h_xx"] - eliminated + sp.diags(mu * lin["h_diag"] + lin["ridge"])
     y = a[:, None] * np.einsum("mcj,mj->mc", t_dinv, lin["g_uv"])  # B_i D_i^-1 g_i, per point
     rhs = -(lin["grad"] - (wmat.T @ y).T.ravel())
-    dx = spla.splu(reduced.tocsc(), permc_spec="COLAMD").solve(rhs).reshape(3, n).T
+    dx = direct.spd_solve(reduced, rhs).reshape(3, n).T
     duv = -np.einsum("mij,mj->mi", d_inv, lin["g_uv"] + a[:, None] * np.einsum("mci,mc->mi", t, wmat @ dx))
     return dx, duv
 
