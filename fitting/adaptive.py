@@ -151,11 +151,11 @@ def vertex_errors(target: Target, result: FitResult, scheme: str, levels: int) -
     surf_v = result.surface_vertices
     tri = triangulate(result.surface_faces)
     err = np.zeros(n)
-    fp = ClosestPoints(surf_v, tri).query(target.points, exact=False)
+    fp = ClosestPoints(surf_v, tri).query(target.points)
     corner = tri[fp.face][np.arange(len(tri[fp.face])), np.argmax(fp.bary, axis=1)]
     np.maximum.at(err, owner[corner], fp.distance / diag)
     if target.mesh is not None:
-        d = ClosestPoints(*target.mesh).query(surf_v, exact=False).distance
+        d = ClosestPoints(*target.mesh).query(surf_v).distance
     else:
         d = cloud_distance(target, surf_v)
     np.maximum.at(err, owner, d / diag)

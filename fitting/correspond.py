@@ -13,8 +13,8 @@ Two kinds of query:
   (``benchmarks/bench_closest.py``, the two queries of a fitting iteration on three scans):
   1.5-2.9x faster on five of six, 0.81x on the sixth, and exact where the candidates missed by
   up to 2.3e-4 of the diagonal. (It replaced the candidate search's certification rounds.)
-* **candidates** (``exact=False``, the fit's inner iterations on a surface that changes every
-  iteration): k-d trees (``scipy.spatial.cKDTree``) of triangle centroids give the ``k`` nearest
+* **candidates** (``exact=False``, what ``FitOptions(candidates=k)`` asks of the fit's
+  iterations): k-d trees (``scipy.spatial.cKDTree``) of triangle centroids give the ``k`` nearest
   centroids of each query point, each candidate is projected exactly and the nearest projection
   wins; a point whose true closest triangle is not among them gets a slightly farther footpoint.
   Triangles are grouped into tiers by their circumradius-like size (factors of 4), each with its

@@ -4,7 +4,7 @@ Every error is a fraction of the scan's bounding-box diagonal (the fit works in 
 that diagonal is 1):
 
 * ``scan_to_surface_rms`` / ``_max``: distances of the scan points to the refined surface
-  (exact closest points, :class:`fitting.correspond.ClosestPoints` with certification);
+  (exact closest points: libigl's AABB tree, :class:`fitting.correspond.ClosestPoints`);
 * ``surface_to_scan_rms`` / ``_max``: distances of area-uniform samples of the refined surface to
   the scan: to the scan **mesh** (exact closest points) when the target is a mesh; for a point
   cloud, :func:`cloud_distance` (to the tangent plane of the nearest scan point, plus how far the
@@ -112,7 +112,7 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     cen = np.asarray(surface_vertices, dtype=np.float64)[sf[seen]].mean(axis=1)
     if target.mesh is not None:
         index = scan_index or ClosestPoints(*target.mesh)
-        seen_err = index.query(cen, exact=False).distance / diag
+        seen_err = index.query(cen).distance / diag
     else:
         seen_err = cloud_distance(target, cen) / diag
     vmax = float(max(np.quantile(err, 0.995) if len(err) else 0, np.quantile(seen_err, 0.995) if len(seen_err) else 0, 1e-12))
