@@ -91,6 +91,27 @@ def test_stacked_plans_equal_their_plans(options):
     np.testing.assert_allclose(vm, out, atol=1e-13)
 
 
+def test_per_vertex_beta_of_a_stack_is_one_beta_per_vertex_and_sample():
+    """A stack of ``learnable_beta="per_vertex"`` plans holds ``beta [B, Vb]``: sample ``b``
+    refines with its own row, as its own plan does with it (kaolin's per-sample ``alpha``)."""
+    meshes = MESHES[:2]
+    plans = [sj.plan(np.asarray(m.faces), "loop", 2, learnable_beta="per_vertex") for m in meshes]
+    stack = sj.stack_plans(plans)
+    assert stack.beta.shape == (len(plans), stack.n_in)
+    rng = np.random.default_rng(3)
+    betas = np.asarray(stack.beta) * (1 + 0.2 * rng.random(stack.beta.shape))
+    cages = jnp.asarray(np.stack([_padded(m.vertices, stack.n_in) for m in meshes]))
+    out = np.asarray(stack(cages, beta=jnp.asarray(betas)))
+    g = np.asarray(jax.grad(lambda b: jnp.sum(jnp.sin(stack(cages, beta=b))))(jnp.asarray(betas)))
+    for i, (p, m) in enumerate(zip(plans, meshes)):
+        own = jnp.asarray(betas[i, : p.n_in])
+        np.testing.assert_allclose(out[i, : p.n_out], np.asarray(p(m.vertices, beta=own)), atol=1e-13)
+        assert not out[i, p.n_out:].any()
+        ref = np.asarray(jax.grad(lambda b: jnp.sum(jnp.sin(p(jnp.asarray(m.vertices), beta=b))))(own))
+        np.testing.assert_allclose(g[i, : p.n_in], ref, atol=1e-12)
+        assert not g[i, p.n_in:].any()
+
+
 def test_stacking_refuses_unlike_plans():
     f = np.asarray(MESHES[0].faces)
     with pytest.raises(OptionError, match="differs from plan 0"):

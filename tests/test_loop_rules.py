@@ -335,6 +335,36 @@ def test_gradient_with_respect_to_beta():
     assert np.all(np.asarray(g)[[3, 8, 9]] != 0)
 
 
+def test_per_vertex_beta_is_each_cage_vertex_s_own_first_level_rule():
+    """``learnable_beta="per_vertex"``: one beta per cage vertex at the first level, ``beta``'s
+    rule at the later ones; the default table is each vertex's beta of its valence."""
+    v, f = perturbed("valence_3_and_8")
+    p = sj.plan(f, "loop", 2, learnable_beta="per_vertex")
+    valence = sj.build_topology(sj.as_faces(f)).valence
+    assert p.beta.shape == (len(v),)
+    np.testing.assert_allclose(np.asarray(p.beta), beta_table("loop", 9)[valence], rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(p(v)), np.asarray(sj.plan(f, "loop", 2)(v)), atol=1e-14)
+    # Warren's beta on every cage vertex: Warren's first level, then Loop's second one
+    warren = jnp.asarray(beta_table("warren", 9)[valence])
+    first = sj.plan(f, "loop", 1, beta="warren")
+    expected = sj.plan(first.faces_at(1), "loop", 1)(first(v))
+    np.testing.assert_allclose(np.asarray(p(v, beta=warren)), np.asarray(expected), atol=1e-14)
+    np.testing.assert_allclose(p.matrix(beta=np.asarray(warren)) @ np.asarray(v), np.asarray(expected), atol=1e-13)
+    # one vertex's beta moves exactly what depends on that vertex's first-level point
+    one = np.asarray(p.beta).copy()
+    one[0] += 0.01
+    moved = np.abs(np.asarray(p(v, beta=jnp.asarray(one))) - np.asarray(p(v))).max(axis=1) > 0
+    reach = sj.plan(first.faces_at(1), "loop", 1).matrix().tocsc()[:, 0].toarray()[:, 0] != 0  # vertex 0 kept first
+    assert np.array_equal(moved, reach)
+
+    def loss(beta):
+        return jnp.sum(p(jnp.asarray(v), beta=beta) ** 2)
+
+    check_grads(loss, (p.beta,), order=1, modes=["rev", "fwd"])
+    with pytest.raises(sj.errors.OptionError, match="learnable_beta must be one of"):
+        sj.plan(f, "loop", 1, learnable_beta="per_face")
+
+
 def test_grad_through_jit_and_vmap():
     v, f = perturbed("icosahedron")
     p = sj.plan(f, "loop", 2)

@@ -110,23 +110,35 @@ def child_edges(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
     return he_edge, edges
 
 
+#: Values of the ``learnable_beta`` option.
+LEARNABLE_BETA = (False, True, "per_vertex")
+
+
 class Loop(Scheme):
     """Loop subdivision. Options: ``beta`` (``"loop"``, ``"warren"``, a number or a per-valence
-    table) and ``learnable_beta`` (keep beta as a differentiable per-valence table)."""
+    table) and ``learnable_beta``: ``True`` keeps beta as a differentiable per-valence table
+    (``[max valence + 1]``, every level); ``"per_vertex"`` as one beta per cage vertex
+    (``[V]``, its vertex rule at the first level; later levels use ``beta``), which a stack of
+    plans (:func:`subdiv_jax.stack_plans`) turns into one per vertex and sample, ``[B, V]``
+    (kaolin's per-vertex ``alpha`` is ``1 - n beta``)."""
 
     NAME = "loop"
     ARITY = ARITY
 
-    def __init__(self, *, beta="loop", learnable_beta: bool = False):
+    def __init__(self, *, beta="loop", learnable_beta=False):
         beta_table(beta, 0)  # validates the option
+        if not (isinstance(learnable_beta, (bool, np.bool_)) or (isinstance(learnable_beta, str) and learnable_beta == "per_vertex")):
+            raise OptionError(f"learnable_beta must be one of {LEARNABLE_BETA}, got {learnable_beta!r}")
         self.beta = beta
+        self.per_vertex = isinstance(learnable_beta, str)
         self.learnable_beta = bool(learnable_beta)
 
     def parameters(self, topo: Topology) -> dict[str, np.ndarray]:
         # New interior vertices have valence 6 and boundary ones 4; old ones keep theirs.
         if not self.learnable_beta:
             return {}
-        return {"beta": beta_table(self.beta, max(int(topo.valence.max()), 6))}
+        table = beta_table(self.beta, max(int(topo.valence.max()), 6))
+        return {"beta": table[topo.valence] if self.per_vertex else table}
 
     def refine(self, topo: Topology, sharp: creases.Sharpness, level: int) -> LevelRules:
         """Stencils of one Loop level for a triangle mesh with the given sharpness."""
@@ -149,7 +161,7 @@ class Loop(Scheme):
         valence = topo.valence
         pair_v = np.repeat(np.arange(n_v), valence)
         terms = ()
-        if self.learnable_beta:
+        if self.learnable_beta and (level == 0 or not self.per_vertex):
             # (1 - n beta) v + beta sum(nbrs) = v + beta (sum(nbrs) - n v): the beta part is a term.
             center = masks.smooth + masks.center
             nbr = masks.neighbor
@@ -159,7 +171,7 @@ class Loop(Scheme):
                     rows=np.concatenate([np.arange(n_v), pair_v]),
                     cols=np.concatenate([np.arange(n_v), other]),
                     weights=np.concatenate([-masks.smooth * valence, masks.smooth[pair_v]]),
-                    index=valence,
+                    index=np.arange(n_v) if self.per_vertex else valence,
                 ),
             )
         else:
