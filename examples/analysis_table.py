@@ -8,7 +8,7 @@ per scheme: ``lambda_1`` (boundary: ``lambda_1, lambda_2``) of the matrix that
 Reif's eigenvalue condition holds and the characteristic map is regular and injective (C1),
 ``Reif`` where only the eigenvalue condition holds, ``no`` where it fails. Dual schemes are
 analysed around an ``n``-gon (``valence`` is ``n``) and have no boundary column (see
-:mod:`subdiv_jax.analysis_dual`); schemes analysed over two steps give the two-step eigenvalue.
+:mod:`subdiv_jax.analysis.dual`); schemes analysed over two steps give the two-step eigenvalue.
 docs/analysis_table.md is this script's output.
 """
 

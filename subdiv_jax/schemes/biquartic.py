@@ -28,7 +28,7 @@ give: the search found only the paper's abstract and no implementation. This mod
 the **plain centroid averaging at every valence and every face size**, i.e. the unmodified
 construction. It is exact in the regular region. Near extraordinary vertices and ``n``-gons it is a
 well-defined affine scheme (a convex combination), but it may not be Zorin and Schroeder's biquartic
-scheme there. Its face-centred analysis (:mod:`subdiv_jax.analysis_dual`,
+scheme there. Its face-centred analysis (:mod:`subdiv_jax.analysis.dual`,
 docs/analysis_table.md) is numerical, not a proof: it passes Reif's condition, with a regular,
 injective characteristic map, around ``n``-gons for ``n = 3 .. 12`` (``lambda_1`` from 0.397 to 0.705).
 

@@ -12,7 +12,7 @@ Rules:
   construction that the paper analyses and shows to be C1 for generic data. Its subdominant
   eigenvalue at an ``n``-gon is ``cos^2(pi / n)`` per two steps (1/2 at ``n = 4``), which
   flattens large ``n``-gons more slowly than the improved rule would. The face-centred analysis
-  (:mod:`subdiv_jax.analysis_dual`, docs/analysis_table.md) confirms that value, and finds that
+  (:mod:`subdiv_jax.analysis.dual`, docs/analysis_table.md) confirms that value, and finds that
   at ``n = 3`` the value, 1/4, is not a simple pair (Reif's condition fails there); it passes at
   ``n = 4 .. 12``.
 * Faces: one per old face (its edge points in its corner order) and one per fan of faces around an

@@ -24,9 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import OptionError
-from .mesh import Faces
-from .topology import build_topology
+from ..errors import OptionError
+from ..mesh import Faces
+from ..topology import build_topology
+from .neighbourhood import _MAX_RING, LocalMatrix, _disk, _local_faces, invariant_block, walk_from
 
 _TIE = 1e-12
 
@@ -34,8 +35,6 @@ _TIE = 1e-12
 def face_disk(n: int, rings: int) -> Faces:
     """An ``n``-gon (face 0, corners ``0 .. n-1`` counter-clockwise) with ``rings`` regular rings
     of quads around it: the dual of a valence-``n`` vertex with ``rings + 1`` rings of quads."""
-    from .analysis import _disk
-
     primal = build_topology(_disk(n, rings + 1, True, False))
     offsets, _, ring_f = primal.rings
     inner = np.nonzero(~primal.boundary_vertex)[0]  # vertex 0 first: the n-gon is face 0
@@ -51,8 +50,6 @@ def face_disk(n: int, rings: int) -> Faces:
 
 def face_walk(topo, face: int, start: int, depth: int) -> tuple[np.ndarray, np.ndarray]:
     """``(vertices, layer)`` of ``N_0 .. N_depth`` around ``face``, from its corner ``start``."""
-    from .analysis import walk_from
-
     corners = topo.faces.corners[topo.faces.offsets[face] : topo.faces.offsets[face + 1]]
     return walk_from(topo, np.roll(corners, -start), face, depth)
 
@@ -79,8 +76,7 @@ def child_start(s, corners: np.ndarray, first: int) -> int | None:
 def dual_matrix(scheme: str, n: int, options: dict, ring: int | None = None):
     """The smallest invariant face-centred neighbourhood's :class:`~subdiv_jax.analysis.LocalMatrix`
     (``ring=None``) or that of ``N_ring``, around an ``n``-gon."""
-    from .analysis import _MAX_RING, LocalMatrix, _local_faces, invariant_block
-    from .plan import plan as make_plan
+    from ..plan import plan as make_plan
 
     last_error = None
     for steps in (1, 2):
