@@ -21,7 +21,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import OptionError
-from .evaluator import MAX_POWER
+from .evaluator.host import fallback, local_rows, refine_around
+from .evaluator.queries import to_level
+from .evaluator.stam import MAX_POWER, stam_tables
 from .patch_bases import power_matrix
 from .patch_table import SHALLOW_LEVELS, PatchTable, iso_cells
 from .patches import _csr
@@ -90,7 +92,7 @@ def _leaves(ev, src, faces, kind, rot, val, sides, patches: _Patches, last: bool
     sel = kind == 0
     if np.any(sel):
         idx, w = pt.regular_points(src, faces[sel], rot[sel], sides[sel])
-        out[sel] = patches.add(_power(ev._local_rows(n_src, idx, w) @ src.cage_map, conv), len(conv))
+        out[sel] = patches.add(_power(local_rows(n_src, idx, w) @ src.cage_map, conv), len(conv))
     for n in np.unique(val[kind == 1]):
         sel = (kind == 1) & (val == n)
         h0 = src.topo.faces.offsets[faces[sel]] + rot[sel]
@@ -98,7 +100,7 @@ def _leaves(ev, src, faces, kind, rot, val, sides, patches: _Patches, last: bool
         out[sel] = patches.add(_selection(ring, n_src) @ src.cage_map, ring.shape[1])
     sel = (kind == 2) & last
     if np.any(sel):
-        rows, pid, _ = ev._fallback(src, faces[sel], None, None, None, np.zeros((sel.sum(), 2, 3)), None)
+        rows, pid, _ = fallback(ev, src, faces[sel], None, None, None, np.zeros((sel.sum(), 2, 3)), None)
         out[sel] = patches.add(_power(rows @ src.cage_map, conv), len(conv))[pid]
     return out
 
@@ -130,7 +132,7 @@ def build_patch_table(ev) -> PatchTable:
             )
         rep = np.repeat(faces, nc)
         uv = np.tile(_CENTRES[pt.basis], (len(faces), 1))
-        src, child, _ = ev._refine_around(src, rep, np.broadcast_to(pt.ROT[0], (len(rep), 2, 3)).copy(), uv)
+        src, child, _ = refine_around(ev, src, rep, np.broadcast_to(pt.ROT[0], (len(rep), 2, 3)).copy(), uv)
         kind, rot, val, sides = pt.classify(src, child)
         last = d == ev.max_depth
         node_patch.append(_leaves(ev, src, child, kind, rot, val, sides, patches, last))
@@ -153,7 +155,7 @@ def build_patch_table(ev) -> PatchTable:
     conv = power_matrix(pt.basis)
     n_mono = len(conv)
     valences = np.unique(val[kind == 1]).astype(int)
-    rings = [ev._ev_tables(n) for n in valences]
+    rings = [stam_tables(ev, n) for n in valences]
     n_points = max([n_mono] + [len(r.limit) for r in rings])
     per_valence = 1 + 3 * (MAX_POWER + 1)
     tables = np.zeros((1 + per_valence * len(rings), n_mono, n_points))
@@ -203,7 +205,7 @@ def _iso_cells(ev):
             centres = _CENTRES["loop_box"]
         q_fid = np.repeat(fid, len(centres))
         q_uv = np.tile(centres, (len(fid), 1))
-        cur, _ = ev._to_level(q_fid, q_uv)
+        cur, _ = to_level(ev, q_fid, q_uv)
         cell, _ = iso_cells(ev.scheme, levels, np.full(len(q_fid), s), q_uv)
         iso_node[q_fid, cell] = cur
     return iso_node, steps

@@ -14,7 +14,7 @@ decides per query:
 * ``patch_weight [P, N, S]``: each patch's control points (Stam: its ``2n + 8`` / ``n + 6`` ring
   points) as combinations of the cage vertices ``patch_index [P, S]``;
 * ``tables [E, K, N]``: entry 0 the identity, then per valence the limit row (broadcast) and
-  ``Pick_j A^k`` for ``j = 1..3``, ``k = 0..MAX_POWER`` (:class:`~subdiv_jax.evaluator._EVTables`).
+  ``Pick_j A^k`` for ``j = 1..3``, ``k = 0..MAX_POWER`` (:class:`~subdiv_jax.evaluator.stam._EVTables`).
 
 A query descends the cells and the quadtree with comparisons only, picks its patch, table entry
 and the affine map to local coordinates ``st``, and evaluates ``basis(st) @ tables[entry] @
@@ -34,7 +34,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .errors import ParameterError
-from .evaluator import MAX_POWER
+from .evaluator.stam import MAX_POWER
 from .patch_bases import monomial_jets, power_jets
 from .patches import _Quads, _Triangles
 from .stencil import thawed

@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 import subdiv_jax as sj
 from subdiv_jax.errors import ParameterError
 from subdiv_jax.evaluator import bicubic_basis, evaluator
+from subdiv_jax.evaluator.stam import stam_tables
 
 CC = "catmull_clark"
 
@@ -115,7 +116,7 @@ def test_extended_subdivision_matrix_has_catmull_clark_spectrum():
     (Stam 1998); its limit row is the mask n/(n+5), 4/(n(n+5)), 1/(n(n+5))."""
     ev = evaluator(CUBE_F, CC)
     for n in (3, 4, 5, 6, 8, 11):
-        tables = ev._ev_tables(n)
+        tables = stam_tables(ev, n)
         w = 1.0 / (n * (n + 5))
         want = np.zeros(2 * n + 8)
         want[0] = n / (n + 5)
@@ -347,7 +348,7 @@ def test_bad_queries_and_options_raise_clear_errors():
 def _tri_lattice_mesh(k=4):
     """The canonical valence-6 neighbourhood with planar lattice positions (sector s point (a, b)
     at a e_s + b e_{s+1}, e_s at angle s pi / 3), and its face 0 = (0, e_0, e_1)."""
-    from subdiv_jax.evaluator import _Triangles
+    from subdiv_jax.patches import _Triangles
 
     faces, f0 = _Triangles.canonical(6, k)
     e = np.array([[np.cos(np.pi / 3 * s), np.sin(np.pi / 3 * s)] for s in range(6)])
@@ -364,7 +365,8 @@ def test_loop_box_spline_table_is_the_limit_of_our_loop_stencils():
     """Derive the 12 quartics again: limit values (regular mask 1/2 v + 1/12 sum) of the level-2
     vertices inside a regular triangle are the basis functions there; 15 lattice points fix a
     quartic, and the level-3 points (45) check it. Compared with the module's exact table."""
-    from subdiv_jax.evaluator import _LOOP_BASIS_TABLE, LOOP_MONOMIALS, _Triangles
+    from subdiv_jax.patch_bases import _LOOP_BASIS_TABLE, LOOP_MONOMIALS
+    from subdiv_jax.patches import _Triangles
 
     faces, f0, x, e = _tri_lattice_mesh()
     topo0 = sj.build_topology(sj.as_faces(faces))
@@ -397,7 +399,7 @@ def test_loop_regular_triangle_is_the_box_spline_of_its_12_points():
     uv = rng.random((30, 2))
     uv = np.where(uv.sum(1, keepdims=True) > 1, 1 - uv, uv)
     topo0 = sj.build_topology(sj.as_faces(faces))
-    from subdiv_jax.evaluator import _Triangles
+    from subdiv_jax.patches import _Triangles
 
     ctrl = _Triangles.ev_points(topo0, np.array([topo0.faces.offsets[f0]]), 6)[0]
     want = np.asarray(loop_box_basis(jnp.asarray(uv))) @ v[ctrl]
@@ -408,7 +410,7 @@ def test_loop_extended_matrix_has_loop_spectrum():
     """Loop's subdominant eigenvalue 3/8 + cos(2 pi/n)/4 and limit row 1/(n + 3/(8 beta))."""
     ev = evaluator(CUBE_TRI_F, "loop")
     for n in (3, 4, 5, 6, 7, 9, 12):
-        tables = ev._ev_tables(n)
+        tables = stam_tables(ev, n)
         beta = (5 / 8 - (3 / 8 + np.cos(2 * np.pi / n) / 4) ** 2) / n
         chi = 1 / (n + 3 / (8 * beta))
         want = np.r_[1 - n * chi, np.full(n, chi), np.zeros(5)]

@@ -21,6 +21,7 @@ from conftest import CUBE_F, CUBE_V, bumpy_quad_grid, grid, valence_3_and_8
 import subdiv_jax as sj
 from subdiv_jax import patch_build
 from subdiv_jax.errors import OptionError, ParameterError
+from subdiv_jax.evaluator.queries import to_level
 from subdiv_jax.io import load_mesh
 
 CC = "catmull_clark"
@@ -114,7 +115,7 @@ def queries(ev, n=N, seed=0, near=0.25):
 def _kinds(ev, fid, uv):
     """Per query, the host's patch kind at the isolation level: 0 regular, 1 Stam, 2 adaptive,
     and whether the regular patch has phantom points."""
-    face, _ = ev._to_level(fid, uv)
+    face, _ = to_level(ev, fid, uv)
     return ev._kind[face], ev._sides[face].any(axis=1)
 
 

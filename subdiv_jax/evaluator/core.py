@@ -1,0 +1,301 @@
+"""The evaluator object (:class:`Evaluator`, built by :func:`evaluator`): the options checked, the
+isolation levels refined and their faces classified once, and the public calls (positions,
+derivatives, normals, device stencils), which use the patch table or the host path.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+from jaxtyping import Array, Float
+
+from .. import creases as crease_rules
+from ..errors import NonManifoldVertexWarning, OptionError, ParameterError, VertexCountError
+from ..mesh import as_faces, require_arity
+from ..patches import _csr, _Quads, _Source, _Triangles
+from ..schemes import SCHEMES
+from ..stencil import frozen
+from ..topology import build_topology
+from . import host, queries
+from .device import EvalStencil, _bucket
+
+DEFAULT_MAX_DEPTH = 32  # adaptive refinement levels before the (bi)linear fallback
+
+
+class Evaluator:
+    """Limit-surface evaluation at ``(ptex face, u, v)`` for one mesh topology.
+
+    Build with :func:`evaluator`. ``ev(cage, face_ids, uv)`` gives positions, ``ev.derivatives``
+    positions and the two parametric derivatives, ``ev.normals`` unit normals,
+    ``ev.stencil(face_ids, uv)`` the device stencil of a set of queries (for ``jax.jit`` and
+    ``vmap``: ``stencil(cage, uv)``).
+
+    Attributes:
+        scheme: ``"catmull_clark"`` or ``"loop"``.
+        n_vertices: number of control vertices.
+        n_ptex: number of ptex faces (valid ``face_ids`` are ``0 .. n_ptex - 1``).
+        ptex_offsets: ``[F + 1]`` first ptex face of each face.
+        isolation_levels: uniform levels before patches are read off (1 or 2).
+        max_depth: adaptive levels below that before the (bi)linear fallback.
+    """
+
+    def __init__(self, faces, scheme, *, max_depth, dtype, plan_options, scheme_options):
+        if scheme not in ("catmull_clark", "loop"):
+            raise OptionError(
+                f"evaluation at parameters is implemented for 'catmull_clark' and 'loop', not {scheme!r}"
+            )
+        if not isinstance(max_depth, (int, np.integer)) or isinstance(max_depth, bool) or max_depth < 0:
+            raise OptionError(f"max_depth must be a non-negative integer, got {max_depth!r}")
+        if scheme_options.get("learnable_beta"):
+            raise OptionError("the evaluator bakes the weights into its stencils: learnable_beta is not supported")
+        self.scheme = scheme
+        self.max_depth = int(max_depth)
+        self.dtype = dtype or jnp.result_type(float)
+        self._scheme_options = dict(scheme_options)
+        try:
+            self._rules = SCHEMES[scheme](**scheme_options)
+        except TypeError as e:
+            raise OptionError(f"scheme {scheme!r}: {e}") from None
+        self._patches = _Quads if scheme == "catmull_clark" else _Triangles
+        n_vertices = plan_options.pop("n_vertices", None)
+        boundary = plan_options.pop("boundary", "edge_only")
+        crease_method = plan_options.pop("crease_method", "uniform")
+        plan_options.pop("evaluation", None)
+        if plan_options.pop("limit", False):
+            raise OptionError("limit=True is a plan option; the evaluator always gives limit positions")
+        tags = {k: plan_options.pop(k, None) for k in ("creases", "crease_sharpness", "corners", "corner_sharpness")}
+        if plan_options:
+            raise OptionError(f"unknown options {sorted(plan_options)}")
+        if boundary not in ("edge_only", "edge_and_corner"):
+            raise OptionError(f"boundary must be 'edge_only' or 'edge_and_corner', got {boundary!r}")
+        if crease_method not in crease_rules.CREASE_METHODS:
+            raise OptionError(f"crease_method must be one of {crease_rules.CREASE_METHODS}, got {crease_method!r}")
+        base = as_faces(faces, n_vertices)
+        require_arity(base, self._rules.ARITY, scheme)
+        if scheme == "loop":
+            from ..schemes.loop import beta_table
+
+            b6 = beta_table(self._rules.beta, 6)[6]
+            if abs(b6 - 1 / 16) > 1e-12:
+                raise OptionError(
+                    f"beta at valence 6 is {b6}, not 1/16: the regular patches are Loop's box spline "
+                    "only for beta(6) = 1/16 (Loop's and Warren's beta)"
+                )
+        self.faces = base
+        self.n_vertices = base.n_vertices
+        topo = build_topology(base)
+        sharp, report = crease_rules.initial_sharpness(
+            topo, boundary=boundary, crease_method=crease_method, **tags
+        )
+        self.report = report
+        if report["nonmanifold_vertices"]:
+            bad = report["nonmanifold_vertices"]
+            warnings.warn(
+                NonManifoldVertexWarning(
+                    f"{len(bad)} non-manifold vertices are made infinitely sharp corners, as OpenSubdiv does: "
+                    f"{bad[:10]}{' ...' if len(bad) > 10 else ''}"
+                ),
+                stacklevel=3,
+            )
+        sizes = base.sizes
+        if scheme == "catmull_clark":
+            per_face = np.where(sizes == 4, 1, sizes)
+            self.isolation_levels = 1 if np.all(sizes == 4) else 2
+        else:
+            per_face = np.ones_like(sizes)
+            self.isolation_levels = 1
+        self.ptex_offsets = np.concatenate([[0], np.cumsum(per_face)]).astype(np.int64)
+        self.n_ptex = int(self.ptex_offsets[-1])
+        self._level_faces = [base]
+        cage_map = sp.identity(base.n_vertices, format="csr")
+        for level in range(self.isolation_levels):
+            step = self._rules.refine(topo, sharp, level)
+            m = _csr(step.rows, step.cols, step.weights, (step.faces.n_vertices, topo.n_vertices))
+            cage_map = (m @ cage_map).tocsr()
+            child = step.child_topology()
+            sharp = step.child_sharpness(child, sharp.method)
+            topo = child
+            self._level_faces.append(step.faces)
+        self._source = _Source(topo, sharp, cage_map)
+        all_faces = np.arange(topo.n_faces)
+        self._kind, self._rot, self._valence, self._sides = self._patches.classify(self._source, all_faces)
+        self._ev_key = (scheme, tuple(sorted((k, _frozen(v)) for k, v in scheme_options.items())))
+        self._table = None
+
+    @property
+    def patch_table(self):
+        """The device patch table of this topology (:class:`subdiv_jax.patch_table.PatchTable`),
+        built on first use.
+
+        Raises:
+            OptionError: adaptive refinement would need more sub-faces than a table holds
+                (semi-sharp creases of high sharpness); ``ev(...)`` then keeps the host path.
+        """
+        if self._table is None:
+            from ..patch_build import build_patch_table
+
+            try:
+                self._table = build_patch_table(self)
+            except OptionError as e:
+                self._table = e
+        if isinstance(self._table, Exception):
+            raise self._table
+        return self._table
+
+    def _table_or_none(self):
+        try:
+            return self.patch_table
+        except OptionError:
+            return None
+
+    def __repr__(self):
+        return (
+            f"Evaluator(scheme={self.scheme!r}, {self.n_vertices} vertices, {self.n_ptex} ptex faces, "
+            f"isolation_levels={self.isolation_levels}, max_depth={self.max_depth})"
+        )
+
+    def __call__(self, cage, face_ids, uv) -> Float[Array, "*batch queries channels"]:
+        """Limit positions ``[*batch, M, C]`` at ptex faces ``face_ids [M]`` and ``uv [M, 2]``."""
+        table = self._table_or_none()
+        if table is None:  # the host path: a table would be too large (see patch_table)
+            return self.stencil(face_ids, _concrete(uv))(self._cage(cage), uv)
+        fid, _ = queries.validate(self, face_ids, _concrete(uv))
+        return table.evaluate(self._cage(cage), fid, _as_dtype(uv, self.dtype), order=0)
+
+    def derivatives(self, cage, face_ids, uv):
+        """``(positions, d/du, d/dv)`` at the queries, each ``[*batch, M, C]``."""
+        table = self._table_or_none()
+        if table is None:
+            return self.stencil(face_ids, _concrete(uv)).derivatives(self._cage(cage), uv)
+        fid, _ = queries.validate(self, face_ids, _concrete(uv))
+        pos, (du, dv) = table.evaluate(self._cage(cage), fid, _as_dtype(uv, self.dtype), order=1)
+        return pos, du, dv
+
+    def _cage(self, cage) -> Array:
+        if not isinstance(cage, jax.core.Tracer):
+            from ..plan import check_finite
+
+            check_finite(cage)
+        cage = jnp.asarray(cage)
+        if cage.ndim < 2 or cage.shape[-2] != self.n_vertices:
+            raise VertexCountError(
+                f"this evaluator takes cages of shape [..., {self.n_vertices}, C], got {tuple(cage.shape)}"
+            )
+        return cage
+
+    def normals(self, cage, face_ids, uv) -> Float[Array, "*batch queries 3"]:
+        """Unit normals ``d/du x d/dv / |.|`` (zero where the derivatives are parallel or zero:
+        at extraordinary vertices)."""
+        _, du, dv = self.derivatives(cage, face_ids, uv)
+        n = jnp.cross(du, dv)
+        norm = jnp.linalg.norm(n, axis=-1, keepdims=True)
+        return jnp.where(norm > 0, n / jnp.where(norm > 0, norm, 1), 0.0)
+
+    def level_parameters(self, levels: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(face_ids [V_k], uv [V_k, 2])``: a ptex location of every vertex of
+        ``sj.plan(faces, scheme, levels)`` (its vertex order; a vertex shared by several faces
+        gets one of them). The limit surface there is the limit point of that vertex."""
+        return queries.level_parameters(self, levels)
+
+    def ptex_face(self, face, sub=0) -> np.ndarray:
+        """The ptex face index of sub-face ``sub`` of mesh face ``face``."""
+        face, sub = np.asarray(face), np.asarray(sub)
+        return self.ptex_offsets[face] + sub
+
+    def stencil(self, face_ids, uv) -> EvalStencil:
+        """The device stencil of the queries (host work: find each query's patch).
+
+        Raises:
+            ParameterError: a face id that is not a ptex face, a ``uv`` outside its domain (more
+                than 1e-9 outside; closer values are clamped), or mismatched shapes.
+        """
+        fid, uv = queries.validate(self, face_ids, uv)
+        index, weight, patch, affine = host.query_patches(self, fid, uv)
+        # Sizes padded to buckets (patches and queries to powers of two, support to multiples of
+        # 8), so that calls with other queries of similar sizes reuse the compiled program.
+        (p, s), m = index.shape, len(patch)
+        pb, sb, mb = _bucket(p), -(-s // 8) * 8, _bucket(m)
+        index = np.pad(index, ((0, pb - p), (0, sb - s)))
+        weight = np.pad(weight, ((0, pb - p), (0, 0), (0, sb - s)))
+        patch = np.pad(patch, (0, mb - m))
+        affine = np.pad(affine, ((0, mb - m), (0, 0), (0, 0)))
+        return EvalStencil(
+            index=jnp.asarray(index, dtype=jnp.int32),
+            weight_bits=frozen(weight, self.dtype),
+            patch=jnp.asarray(patch, dtype=jnp.int32),
+            affine=jnp.asarray(affine, dtype=self.dtype),
+            basis=self._patches.basis,
+            n_queries=m,
+        )
+
+
+def _frozen(value):
+    if isinstance(value, np.ndarray) or isinstance(value, (list, tuple)):
+        arr = np.asarray(value)
+        return (str(arr.dtype), arr.shape, arr.tobytes())
+    return value
+
+
+def _as_dtype(uv, dtype):
+    """``uv`` as an array (a Python list or numpy array at the evaluator's float dtype)."""
+    return uv if isinstance(uv, jax.Array) else jnp.asarray(uv, dtype=dtype)
+
+
+def _concrete(x):
+    """The value of ``x`` on the host, looking through ``jax.grad``/``jax.jvp`` tracers."""
+    while isinstance(x, jax.core.Tracer):
+        primal = getattr(x, "primal", None)
+        if primal is None:
+            raise ParameterError(
+                "the evaluator picks each query's patch from the value of uv, which is traced here "
+                "(jax.jit or vmap): use ev.patch_table.evaluate(cage, face_ids, uv), which takes traced "
+                "parameters, or build ev.stencil(face_ids, uv) outside and call stencil(cage, uv)"
+            )
+        x = primal
+    return np.asarray(x)
+
+
+def evaluator(
+    faces,
+    scheme: str = "catmull_clark",
+    *,
+    max_depth: int = DEFAULT_MAX_DEPTH,
+    dtype=None,
+    n_vertices: int | None = None,
+    boundary: str = "edge_only",
+    creases=None,
+    crease_sharpness=None,
+    corners=None,
+    corner_sharpness=None,
+    crease_method: str = "uniform",
+    evaluation: str | None = None,
+    **scheme_options,
+) -> Evaluator:
+    """Compile limit-surface evaluation at parameters for a mesh topology.
+
+    Args:
+        faces: as :func:`subdiv_jax.plan` (Catmull-Clark: any polygons; Loop: triangles).
+        scheme: ``"catmull_clark"`` or ``"loop"``.
+        max_depth: adaptive refinement levels for faces that are neither regular nor next to one
+            smooth extraordinary vertex (see :mod:`subdiv_jax.evaluator`), before the (bi)linear
+            interpolation of corner limit points.
+        dtype: weight dtype of the stencils (default float32, float64 with ``jax_enable_x64``).
+        n_vertices, boundary, creases, crease_sharpness, corners, corner_sharpness, crease_method: as
+            :func:`subdiv_jax.plan`; ``evaluation`` is accepted and ignored.
+        **scheme_options: the scheme's options (Loop's ``beta``; it must give ``1/16`` at
+            valence 6, as Loop's and Warren's do).
+
+    Raises:
+        SubdivError: as :func:`subdiv_jax.plan` for the mesh and options.
+    """
+    plan_options = dict(
+        n_vertices=n_vertices, boundary=boundary, creases=creases, crease_sharpness=crease_sharpness,
+        corners=corners, corner_sharpness=corner_sharpness, crease_method=crease_method,
+    )
+    del evaluation
+    return Evaluator(faces, scheme, max_depth=max_depth, dtype=dtype, plan_options=plan_options,
+                     scheme_options=scheme_options)
