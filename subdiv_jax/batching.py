@@ -25,7 +25,8 @@ import scipy.sparse as sp
 
 from . import limit as limit_rules
 from .errors import OptionError
-from .plan import LevelMap, ParameterMap, Plan, PlanInfo
+from .plan import LevelMap, ParameterMap, Plan
+from .plan_info import PlanInfo
 from .stencil import Stencil, layout
 
 
@@ -102,7 +103,7 @@ def stack_plans(plans: list[Plan]) -> Plan:
 
 
 def _with_params(plan: Plan, name: str, n: int) -> Plan:
-    from .plan import UNBOUNDED
+    from .parameters import UNBOUNDED
 
     table = plan.params[name]
     params = dict(plan.params, **{name: jnp.pad(table, (0, n - table.shape[0]))})

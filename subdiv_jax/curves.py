@@ -81,7 +81,7 @@ from jaxtyping import Array, Float
 
 from .errors import EmptyMeshError, OptionError, VertexCountError
 from .mesh import check_vertices
-from .plan import override_parameters
+from .parameters import override_parameters
 from .stencil import Stencil, weight_dtype
 
 SCHEMES = ("two_point", "four_point", "chaikin", "bspline")

@@ -32,8 +32,10 @@ from jaxtyping import Array, Float, Int
 
 from . import creases as crease_rules
 from . import limit as limit_rules
-from .errors import NonFiniteError, NonManifoldVertexWarning, OptionError, PrecisionWarning, SharpnessError, VertexCountError
+from .errors import NonFiniteError, NonManifoldVertexWarning, OptionError, PrecisionWarning, VertexCountError
 from .mesh import Faces, as_faces, require_arity
+from .parameters import checked_bounds, override_parameters, sharpness_bounds
+from .plan_info import PlanInfo, _last_level_limit
 from .schemes import SCHEMES
 from .stencil import Stencil, weight_dtype
 from .topology import build_topology
@@ -68,60 +70,6 @@ class LevelMap(eqx.Module):
             n = term.stencil.n_out
             y = jnp.concatenate([y[:n] + term(x, params[term.name]), y[n:]], axis=0)
         return y
-
-
-class PlanInfo:
-    """Static, host-side description of a plan. Two infos compare equal when they compile to the
-    same program (same scheme, options that shape the program, and sizes), so they may belong to
-    different meshes: what is mesh-specific here (host faces, matrices, report, limit masks) is
-    read only outside tracing (:meth:`Plan._host`); the faces a traced plan shows are its leaves."""
-
-    def __init__(self, *, scheme, levels, options, faces, host_levels, report, evaluation, dtype,
-                 n_vertices, limit_positions, tags=None, limit=None, limit_source=None, batch=None):
-        self.scheme = scheme
-        self.batch = batch  # B for a stack of plans (sj.stack_plans), else None
-        self.tags = tags or {}  # the crease and corner tags as given (host arrays or None)
-        self.dtype = dtype
-        self.levels = levels
-        self.options = options
-        self.n_vertices = tuple(n_vertices)  # vertex count of every level 0..k
-        self._faces = faces  # [Faces] for levels 0..k, or () -> that (a loaded plan)
-        self._host_levels = host_levels  # [(base csr, [(parameter name, csr, index)])], or () -> that
-        self.report = report
-        self.evaluation = evaluation
-        self.limit = limit  # LimitMasks of the last level (host), built eagerly or on demand
-        self._limit_source = limit_source  # () -> LimitMasks, for plans built without limit=True
-        self.key = (scheme, levels, evaluation, bool(limit_positions), np.dtype(dtype).name,
-                    self.n_vertices[0], self.n_vertices[-1], batch)
-
-    @property
-    def faces(self) -> list[Faces]:
-        """Host faces of every level (read back from the plan's leaves on first use after loading)."""
-        if callable(self._faces):
-            self._faces = self._faces()
-        return self._faces
-
-    @property
-    def host_levels(self) -> list:
-        """Host matrices of every level (read back from the tables on first use after loading)."""
-        if callable(self._host_levels):
-            self._host_levels = self._host_levels()
-        return self._host_levels
-
-    def limit_masks(self) -> "limit_rules.LimitMasks":
-        """The last level's limit masks, compiled on the first request for a plan without them."""
-        if self.limit is None:
-            self.limit = self._limit_source()
-        return self.limit
-
-    def __eq__(self, other):
-        return isinstance(other, PlanInfo) and self.key == other.key
-
-    def __hash__(self):
-        return hash(self.key)
-
-    def __repr__(self):
-        return f"PlanInfo(scheme={self.scheme!r}, levels={self.levels}, {self.n_vertices[0]} -> {self.n_vertices[-1]} vertices)"
 
 
 class Plan(eqx.Module):
@@ -365,72 +313,9 @@ def finite_checked(cage: Array) -> Array:
     return eqx.error_if(cage, ~jnp.all(jnp.isfinite(cage)), "the cage has NaN or infinite coordinates")
 
 
-def override_parameters(params: dict, given: dict, what: str) -> dict:
-    """``params`` with the learnable tables in ``given`` replacing theirs (same names, same shapes).
-
-    Raises:
-        OptionError: a name that is not a learnable parameter, or a table of the wrong shape.
-    """
-    out = dict(params)
-    for name, value in given.items():
-        if name not in params:
-            flag = {"beta": "learnable_beta", "tension": "learnable_tension", "crease_sharpness": "learnable_sharpness"}
-            hint = f"; build the {what} with {flag[name]}=True" if name in flag else ""
-            raise OptionError(
-                f"{name!r} is not a learnable parameter of this {what} (it has {sorted(params)}){hint}"
-            )
-        value = jnp.asarray(value)
-        if value.shape != params[name].shape:
-            raise OptionError(f"{name} must have shape {params[name].shape}, got {value.shape}")
-        out[name] = value
-    return out
-
-
 def _working(cage: Array) -> Array:
     """Vertex-major ``cage`` in at least float32 (narrower cages are accumulated in float32)."""
     return jnp.moveaxis(cage, -2, 0).astype(jnp.promote_types(cage.dtype, jnp.float32))
-
-
-#: ``param_bounds`` entry meaning "no upper bound".
-UNBOUNDED = np.iinfo(np.int32).max
-
-
-def checked_bounds(params: dict, bounds: dict) -> dict:
-    """``params`` after checking each bounded table against its ``[T, 3]`` intervals of
-    exactness (see :func:`sharpness_bounds`): a :class:`SharpnessError` for concrete values
-    outside them, an ``equinox.error_if`` check (an error when the program runs) for traced ones."""
-    out = dict(params)
-    for name, interval in bounds.items():
-        value = params[name]
-        lo = interval[..., 0].astype(value.dtype)
-        hi = jnp.where(interval[..., 1] == UNBOUNDED, jnp.inf, interval[..., 1].astype(value.dtype) + 1e-9)
-        below = jnp.where(interval[..., 2] == 1, value <= lo, value < lo - 1e-9)
-        outside = below | (value > hi) | ~jnp.isfinite(value)
-        message = (
-            f"{name} outside the interval where this plan is exact (a fractional tag s0 stays in "
-            "floor(s0) < s <= floor(s0) + 1, an integer one below the plan's levels at s0, one that "
-            "never fades at >= levels): rebuild the plan at the new values"
-        )
-        if isinstance(value, jax.core.Tracer) or isinstance(interval, jax.core.Tracer):
-            out[name] = eqx.error_if(value, outside, message)
-        elif np.any(np.asarray(outside)):
-            bad = np.nonzero(np.asarray(outside).reshape(-1))[0]
-            raise SharpnessError(f"{message}; tags {bad[:10].tolist()} have {np.asarray(value).reshape(-1)[bad[:10]].tolist()}")
-    return out
-
-
-def sharpness_bounds(values: np.ndarray, levels: int) -> np.ndarray:
-    """``[T, 3]`` int32 intervals ``(low, high, low_is_open)`` where a plan of ``levels`` levels
-    built at sharpness ``values`` is exact. The maps are affine in ``s`` between integers and
-    continuous from above at them, so: ``floor(s0) < s <= floor(s0) + 1`` around a fractional
-    value; only ``s0`` for an integer one below ``levels`` (its map jumps there); ``s >= levels``
-    for a tag that does not fade within the plan."""
-    lo = np.floor(values)
-    never = lo >= levels
-    fractional = values != lo
-    low = np.where(never, levels, lo)
-    high = np.where(never, UNBOUNDED, np.where(fractional, lo + 1, lo))
-    return np.stack([low, high, fractional & ~never], axis=1).astype(np.int32)
 
 
 @jax.jit
@@ -674,17 +559,6 @@ def _refine_levels(rules, topo, sharp, base_faces, report, packer, parameters, *
         bounds["crease_sharpness"] = jnp.asarray(sharpness_bounds(parameters["crease_sharpness"], levels))
     return Plan(level_maps=maps, composed=None, params=params, face_levels=face_levels, counts=counts, info=info,
                 limit_maps=limit_maps, param_bounds=bounds)
-
-
-def _last_level_limit(rules, faces: Faces, sharp, levels: int):
-    """The limit masks of a plan's last level, from its control mesh and level-0 sharpness (for a
-    plan built without ``limit=True``: its host work once more, without packing)."""
-    topo = build_topology(faces)
-    for level in range(levels):
-        step = rules.refine(topo, sharp, level)
-        topo = step.child_topology()
-        sharp = step.child_sharpness(topo, sharp.method)
-    return limit_rules.limit_masks(rules, topo, sharp, levels)
 
 
 def _csr(rows, cols, weights, shape) -> sp.csr_matrix:

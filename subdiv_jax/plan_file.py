@@ -30,7 +30,8 @@ from . import creases as crease_rules
 from . import limit as limit_rules
 from .errors import MeshFileError, OptionError
 from .mesh import as_faces
-from .plan import LevelMap, ParameterMap, Plan, PlanInfo, _last_level_limit
+from .plan import LevelMap, ParameterMap, Plan
+from .plan_info import PlanInfo, _last_level_limit
 from .schemes import SCHEMES
 from .stencil import Stencil, Table
 from .topology import build_topology
