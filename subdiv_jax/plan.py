@@ -200,7 +200,7 @@ class Plan(eqx.Module):
 
     @property
     def beta(self) -> Array | None:
-        """Loop's learnable per-valence beta table (``None`` unless ``learnable_beta=True``)."""
+        """Loop's learnable beta: per valence, or per cage vertex (``None`` unless ``learnable_beta``)."""
         return self.params.get("beta")
 
     @property
@@ -381,7 +381,7 @@ def plan(
             control vertices). Loop, Catmull-Clark and interpolating schemes.
         dtype: weight dtype (default float32, float64 when ``jax_enable_x64`` is on).
         **scheme_options: the scheme's own options, e.g. Loop's ``beta="loop" | "warren"`` (or a
-            number, or a per-valence table) and ``learnable_beta=True``.
+            number, or a per-valence table) and ``learnable_beta=True`` (or ``"per_vertex"``).
 
     Raises:
         SubdivError: any problem with the input, with the offending face, edge or vertex named.
