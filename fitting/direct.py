@@ -23,8 +23,9 @@ refined vertex ``u = u_plane m m^T + u_point I`` on itself. The six distinct ``N
   matrix ``P`` built per level, whose rows are the upper-triangle entries of ``S^T S`` and whose
   columns the refined vertices (``P[(i, j), k] = S[k, i] S[k, j]``).
 
-On spot's 500-vertex cage (Loop x3, 20,000 points) this assembly takes 0.09 s against 0.25 s
-for six ``S^T G S`` products over the refined mesh's pattern (``benchmarks/README.md``). The
+On spot's 500-vertex cage (Loop x3, 20,000 points) this assembly takes about half the time of
+six ``S^T G S`` products over the refined mesh's pattern, a quarter at 1000 vertices
+(``benchmarks/bench_direct.py``). The
 ``3N x 3N`` system is factorised by SuperLU (:data:`SPD_FACTOR`). This is the exact minimiser of
 what the Gauss-Newton solve with conjugate gradients approaches in several steps, on the host,
 with no program to trace or compile.
