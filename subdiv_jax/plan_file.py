@@ -20,10 +20,14 @@ from __future__ import annotations
 
 import io
 import json
+import mmap
 import os
+import re
+import struct
+import zipfile
 from functools import partial
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 
 from . import creases as crease_rules
@@ -65,17 +69,70 @@ def load_plan(file) -> Plan:
         MeshFileError: the file is missing, not a plan file, or of another format version.
     """
     try:
-        with np.load(file, allow_pickle=False) as data:
-            structure = json.loads(str(data["structure"]))
-            arrays = {k: data[k] for k in data.files if k.startswith("leaf_")}
-    except (OSError, ValueError, KeyError, json.JSONDecodeError) as e:
+        members = _members(file)
+        structure = json.loads(str(members["structure"]))
+        arrays = {k: v for k, v in members.items() if k.startswith("leaf_")}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
         raise MeshFileError(f"{file}: not a subdiv_jax plan file ({e})") from None
     if structure.get("format") != FORMAT:
         raise MeshFileError(f"{file}: plan file format {structure.get('format')!r}, this version reads {FORMAT}")
-    info = _decode_info(structure["info"], structure["plan"], arrays)
-    plan = _decode(structure["plan"], arrays, info)
+    device = dict(zip(arrays, jax.device_put(list(arrays.values()))))
+    info = _decode_info(structure["info"], structure["plan"], arrays, device)
+    plan = _decode(structure["plan"], device, info)
     _restore_host(info, plan)
     return plan
+
+
+def _members(file) -> dict[str, np.ndarray]:
+    """The arrays of the ``.npz`` archive ``file`` as views of its bytes (memory-mapped for a
+    path): every member is stored uncompressed, so each array lies at a known offset and is read
+    without ``np.load``'s chunked copies, CRC checks and header evaluation (most of a load's
+    time; ``benchmarks/README.md``). The views live only while the plan is decoded: its device
+    arrays are copies, its host faces are read back from them. Other archives (compressed ones)
+    are read by ``np.load``."""
+    if isinstance(file, (str, os.PathLike)):
+        with open(file, "rb") as fh:
+            data = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) if os.fstat(fh.fileno()).st_size else b""
+    else:
+        data = file.read()
+    with zipfile.ZipFile(io.BytesIO(data) if isinstance(data, bytes) else data) as archive:
+        infos = archive.infolist()
+    if any(info.compress_type != zipfile.ZIP_STORED for info in infos):
+        with np.load(io.BytesIO(bytes(data)), allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+    return {info.filename.removesuffix(".npy"): _stored_array(data, info) for info in infos}
+
+
+#: The ``.npy`` header numpy writes, parsed without ``ast.literal_eval`` (1 ms a member).
+_NPY_HEADER = re.compile(rb"\{'descr': '([<>|=]?[a-zA-Z]\d*)', 'fortran_order': (True|False), 'shape': \(([\d, ]*)\), \}")
+
+
+def _stored_array(data, info: zipfile.ZipInfo) -> np.ndarray:
+    """The ``.npy`` member ``info`` of a stored zip archive ``data``, as a view of its bytes."""
+    name_len, extra_len = struct.unpack("<HH", data[info.header_offset + 26: info.header_offset + 30])
+    start = info.header_offset + 30 + name_len + extra_len
+    magic = data[start: start + 8]
+    if magic[:6] != b"\x93NUMPY" or magic[6] not in (1, 2, 3):
+        raise ValueError(f"member {info.filename} is not a .npy array")
+    size = 2 if magic[6] == 1 else 4
+    header_len = int.from_bytes(data[start + 8: start + 8 + size], "little")
+    offset = start + 8 + size + header_len
+    match = _NPY_HEADER.match(data[start + 8 + size: offset])
+    if match:
+        dtype = np.dtype(match[1].decode())
+        fortran = match[2] == b"True"
+        shape = tuple(int(n) for n in match[3].split(b",") if n.strip())
+    else:  # another writer's layout: numpy's own parser
+        header = io.BytesIO(data[start: offset])
+        version = np.lib.format.read_magic(header)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read(header)
+    if dtype.hasobject:
+        raise ValueError("object arrays are not plan data")
+    count = int(np.prod(shape, dtype=np.int64))
+    if offset - start + count * dtype.itemsize > info.file_size:
+        raise ValueError(f"member {info.filename} is truncated")
+    return np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape, order="F" if fortran else "C")
 
 
 def plan_bytes(plan: Plan) -> bytes:
@@ -118,7 +175,7 @@ def _decode(node, arrays: dict, info: PlanInfo):
     if "module" in node:
         fields = {k: _decode(v, arrays, info) for k, v in node["fields"].items()}
         return _MODULES[node["module"]](**fields)
-    return jnp.asarray(arrays[f"leaf_{node['array']}"])
+    return arrays[f"leaf_{node['array']}"]
 
 
 def _jsonable(x):
@@ -157,11 +214,14 @@ def _encode_info(info: PlanInfo) -> dict:
     }
 
 
-def _decode_info(meta: dict, plan_node: dict, arrays: dict) -> PlanInfo:
+def _decode_info(meta: dict, plan_node: dict, arrays: dict, device: dict) -> PlanInfo:
+    """The plan's :class:`PlanInfo`; its host faces are read back from the device leaves when
+    first asked for (``arrays``, views of the file, live only while the plan is decoded)."""
     face_nodes = plan_node["fields"]["face_levels"]["tuple"]
     counts = meta["n_vertices"]
-    real = arrays[f"leaf_{plan_node['fields']['counts']['array']}"]  # [levels + 1, (vertices, faces)]
-    faces = partial(_host_faces, [arrays[f"leaf_{n['array']}"][: real[i, 1]] for i, n in enumerate(face_nodes)], counts)
+    real = np.array(arrays[f"leaf_{plan_node['fields']['counts']['array']}"])  # [levels + 1, (vertices, faces)]
+    leaves = [device[f"leaf_{n['array']}"] for n in face_nodes]
+    faces = partial(_host_faces, leaves, real[:, 1], counts)
     return PlanInfo(
         scheme=meta["scheme"],
         levels=meta["levels"],
@@ -177,8 +237,8 @@ def _decode_info(meta: dict, plan_node: dict, arrays: dict) -> PlanInfo:
     )
 
 
-def _host_faces(arrays: list, counts: list) -> list:
-    return [as_faces(a, n) for a, n in zip(arrays, counts)]
+def _host_faces(leaves: list, n_faces, counts: list) -> list:
+    return [as_faces(np.asarray(a)[:f], n) for a, f, n in zip(leaves, n_faces, counts)]
 
 
 def _restore_host(info: PlanInfo, plan: Plan) -> None:

@@ -69,3 +69,29 @@ def test_file_objects_and_bad_files(tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
     with pytest.raises(MeshFileError, match="not a subdiv_jax plan file"):
         sj.load_plan(tmp_path / "other.npz")
+    good = tmp_path / "good.npz"
+    sj.save_plan(good, p)
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(MeshFileError, match="not a subdiv_jax plan file"):
+        sj.load_plan(cut)
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    with pytest.raises(MeshFileError, match="not a subdiv_jax plan file"):
+        sj.load_plan(empty)
+
+
+def test_a_compressed_or_rewritten_archive_reads_the_same(tmp_path):
+    """The reader takes the stored members' bytes at their offsets; an archive written another
+    way (compressed, or members in another order) goes through ``np.load`` and gives the same plan."""
+    p = sj.plan(F, "loop", 2)
+    sj.save_plan(tmp_path / "plan.npz", p)
+    with np.load(tmp_path / "plan.npz") as data:
+        members = {k: data[k] for k in data.files}
+    np.savez_compressed(tmp_path / "compressed.npz", **members)
+    np.savez(tmp_path / "reordered.npz", **dict(reversed(list(members.items()))))
+    for name in ("compressed.npz", "reordered.npz"):
+        q = sj.load_plan(tmp_path / name)
+        np.testing.assert_array_equal(np.asarray(q(V)), np.asarray(p(V)))
+        np.testing.assert_array_equal(np.asarray(q.faces), np.asarray(p.faces))
+        assert (q.matrix() != p.matrix()).nnz == 0
