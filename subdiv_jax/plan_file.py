@@ -76,7 +76,8 @@ def load_plan(file) -> Plan:
         raise MeshFileError(f"{file}: not a subdiv_jax plan file ({e})") from None
     if structure.get("format") != FORMAT:
         raise MeshFileError(f"{file}: plan file format {structure.get('format')!r}, this version reads {FORMAT}")
-    device = dict(zip(arrays, jax.device_put(list(arrays.values()))))
+    # waited for: the copies read views of the memory-mapped file, which closes when they go
+    device = dict(zip(arrays, jax.block_until_ready(jax.device_put(list(arrays.values())))))
     info = _decode_info(structure["info"], structure["plan"], arrays, device)
     plan = _decode(structure["plan"], device, info)
     _restore_host(info, plan)
