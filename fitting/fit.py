@@ -233,7 +233,7 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
             user_progress(dict(rec, cage=rec["cage"] * diag + centre) if "cage" in rec else rec)
     energies: list[float] = []
     with solve.float64():
-        final_plan = None
+        final_plan = final_matrix = None
         if options.method == "lifted":
             schedule = []  # one solve on the limit surface; levels only shape the written surface
             t0 = time.perf_counter()
@@ -249,7 +249,7 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
             x, reason = lifted.solve_lifted(problem, x, settings_l, level=int(levels), deadline=deadline,
                                             progress=progress, history=history, energies=energies)
             stops.append(dict(level=int(levels), reason=reason))
-            final_plan = problem.plan
+            final_plan, final_matrix = problem.plan, problem.s_lim
         for i, level in enumerate(schedule):
             t0 = time.perf_counter()
             plan = sj.plan(faces_in, scheme, level, n_vertices=len(x), boundary=options.boundary)
@@ -276,13 +276,14 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
                 )
                 stops.append(dict(level=int(level), reason=reason))
                 if reason == "time_limit":
+                    final_plan, final_matrix = plan, problem.s
                     if not final:  # no time left: still return the cage at the requested level
-                        plan = sj.plan(faces_in, scheme, levels, n_vertices=len(x), boundary=options.boundary)
-                    final_plan = plan
+                        final_plan = sj.plan(faces_in, scheme, levels, n_vertices=len(x), boundary=options.boundary)
+                        final_matrix = final_plan.matrix()
                     break
-            final_plan = plan
+            final_plan, final_matrix = plan, problem.s
         fit_seconds = time.perf_counter() - start
-        surface = np.asarray(final_plan(x), dtype=np.float64)
+        surface = np.asarray(final_matrix @ x, dtype=np.float64)  # the host product: no program to compile
         surface_faces = np.asarray(final_plan.faces)
         cage_faces_out = final_plan.info.faces[0].as_array()
     metrics, per_point = {}, {}

@@ -2,7 +2,7 @@
 
 One **outer iteration** at a fixed subdivision level:
 
-1. evaluate the refined surface ``R = plan(x)`` (jit, on the device);
+1. evaluate the refined surface ``R = S x`` (``S = plan.matrix()``, on the host);
 2. on the host, find the footpoints of the scan points on ``R`` (:mod:`fitting.correspond`: k-d
    tree candidates, exact point-triangle projection) and, for every refined vertex, its closest
    point on the scan mesh (or its nearest scan point for a point cloud), then the robust (IRLS)
@@ -186,6 +186,7 @@ class Problem:
         if self.scan_index is not None:
             self.scan_normals = face_normals(self.scan_index.vertices, self.scan_index.triangles)
         s = self.plan.matrix().tocsr()
+        self.s = s  # [NR, N]
         self.s_squared_t = s.multiply(s).T.tocsr()  # [N, NR]
         self.s_t = s.T.tocsr()
         self.lap_t_lap = (lap.T @ lap).tocsr()
@@ -195,7 +196,7 @@ def correspondences(problem: Problem, x: np.ndarray, candidates: int | None):
     """Footpoints of the scan on the refined surface of ``x`` (exact, or the best of
     ``candidates`` triangles: :class:`fitting.FitOptions`), and nearest scan points of the
     refined vertices. Returns a dict of host arrays."""
-    refined = np.asarray(problem.plan(jnp.asarray(x)), dtype=np.float64)
+    refined = problem.s @ x  # on the host: the direct solve then compiles no program at all
     faces = problem.refined_faces
     # The two searches are independent and numpy and scipy release the GIL: on two idle cores
     # running them side by side saves a fifth of the time.

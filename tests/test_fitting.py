@@ -342,9 +342,16 @@ def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
 
 
 def test_direct_fit_recovers_a_known_cage(truth, recovered):
+    """...and compiles no XLA program: every step of the default fit runs on the host, so a scan
+    of any new size costs no compilation."""
     target, _, _ = truth
     start = _perturbed()
+    compiled = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, duration, **kw: compiled.append(event) if event == "/jax/core/compile/backend_compile_duration" else None
+    )
     result = fitting.fit(target, start, CAGE_F, "loop", LEVELS, max_iterations=15, tol=1e-6)  # direct: the default
+    assert compiled == []
     before = np.linalg.norm(start - CAGE_V, axis=1).max()
     after = np.linalg.norm(result.vertices - CAGE_V, axis=1).max()
     assert after < 0.1 * before, (before, after)
