@@ -78,7 +78,7 @@ class LimitSurface:
         self.table = sj.evaluator(cage_faces, scheme, **plan_options).patch_table
         self.adjacency = sj.ptex.ptex_adjacency(cage_faces, scheme)
         self.level = sj.ptex.level_to_ptex(cage_faces, scheme, levels)
-        self.quads = scheme == "catmull_clark"
+        self.quads = sj.ptex.quad_ptex(scheme)
 
     def weights(self, face, uv):
         """The rows of the limit surface over the cage at ``face [M]``, ``uv [M, 2]``:

@@ -16,11 +16,31 @@ from .evaluator import EvalStencil, Evaluator, evaluator  # noqa: E402
 from .mesh import Faces, as_faces  # noqa: E402
 from .plan import Plan, finite_checked, plan  # noqa: E402
 from .plan_file import load_plan, save_plan  # noqa: E402
+from .schemes.base import Scheme  # noqa: E402
+from .schemes.biquartic import Biquartic  # noqa: E402
+from .schemes.butterfly import Butterfly  # noqa: E402
+from .schemes.catmull_clark import CatmullClark  # noqa: E402
+from .schemes.doo_sabin import DooSabin  # noqa: E402
+from .schemes.kobbelt import Kobbelt  # noqa: E402
+from .schemes.loop import Loop  # noqa: E402
+from .schemes.midedge import Midedge  # noqa: E402
+from .schemes.midpoint import Midpoint  # noqa: E402
+from .schemes.sqrt3 import Sqrt3  # noqa: E402
 from .stencil import Stencil  # noqa: E402
 from .subdivide import subdivide  # noqa: E402
 from .topology import Topology, build_topology  # noqa: E402
 
 __all__ = [
+    "Biquartic",
+    "Butterfly",
+    "CatmullClark",
+    "DooSabin",
+    "Kobbelt",
+    "Loop",
+    "Midedge",
+    "Midpoint",
+    "Scheme",
+    "Sqrt3",
     "analysis",
     "EvalStencil",
     "Evaluator",

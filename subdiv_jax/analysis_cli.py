@@ -77,8 +77,11 @@ def run(args: argparse.Namespace) -> int:
         raise OptionError(f"--count must be at least 1, got {args.count}")
     options = {}
     if args.beta is not None:
-        if args.scheme != "loop":
-            raise OptionError(f"--beta applies to loop only, not {args.scheme}")
+        from .schemes import SCHEMES
+
+        with_beta = [name for name, cls in SCHEMES.items() if "beta" in cls.OPTIONS]
+        if args.scheme not in with_beta:
+            raise OptionError(f"--beta applies to {' or '.join(with_beta)} only, not {args.scheme}")
         options["beta"] = args.beta if args.beta in ("loop", "warren") else _number(args.beta, "--beta")
     if args.tension is not None:
         options["tension"] = args.tension

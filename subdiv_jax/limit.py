@@ -68,9 +68,10 @@ Departures from OpenSubdiv, where it asserts or needs an isolated vertex:
 
 Interpolating schemes: their vertices lie on the limit surface, so the limit map is the identity
 (``butterfly``, ``kobbelt``, ``midpoint``); tangents and normals raise :class:`OptionError` saying
-why (see :data:`INTERPOLATING`). Other schemes have no limit masks here: ``limit=True`` raises
-:class:`OptionError`. A scheme class may give its own masks with a method
-``limit_masks(topo, sharp, level) -> LimitMasks``.
+why (see :data:`INTERPOLATING`, from the schemes' ``INTERPOLATING`` trait). Other schemes have no
+limit masks here: ``limit=True`` raises :class:`OptionError`. A scheme class gives its masks with
+its method ``limit_masks(topo, sharp, level) -> LimitMasks`` (Loop and Catmull-Clark call
+:func:`loop_masks` and :func:`catmark_masks`).
 """
 
 from __future__ import annotations
@@ -85,26 +86,13 @@ from jaxtyping import Array, Float
 
 from . import creases
 from .errors import OptionError
+from .schemes import SCHEMES
 from .stencil import Stencil
 from .topology import Topology
 
-#: Interpolating schemes: the limit map is the identity; the text says why there are no tangents.
-INTERPOLATING: dict[str, str] = {
-    "butterfly": (
-        "the modified butterfly's limit tangents are left eigenvectors of its 2-ring subdivision "
-        "matrix, which depend on the valences of the neighbours as well (Zorin, Schroeder, Sweldens "
-        "1996); no closed-form tangent masks are implemented (refine and use face normals, or "
-        "subdiv_jax.analysis.analyse('butterfly', n) for the local eigenvectors)"
-    ),
-    "kobbelt": (
-        "Kobbelt's interpolatory quad scheme has no closed-form tangent masks here (they are left "
-        "eigenvectors of its 2-ring subdivision matrix); refine and use face normals instead"
-    ),
-    "midpoint": (
-        "the midpoint scheme's limit surface is the cage itself, flat on each face: it has no "
-        "tangent plane at a vertex (use face normals)"
-    ),
-}
+#: Interpolating schemes: the limit map is the identity; the text says why there are no tangents
+#: (each scheme's ``INTERPOLATING`` trait, :class:`subdiv_jax.schemes.base.Scheme`).
+INTERPOLATING: dict[str, str] = {name: cls.INTERPOLATING for name, cls in SCHEMES.items() if cls.INTERPOLATING is not None}
 
 SMOOTH, CREASE, CORNER = creases.SMOOTH, creases.CREASE, creases.CORNER
 
@@ -152,43 +140,41 @@ def check_scheme(rules, *, learnable: bool) -> None:
             "nonlinearly on its learnable parameters (build the plan without learnable_*, or "
             "without limit and use plan.tangents/plan.normals, whose masks do not depend on them)"
         )
-    if not _has_masks(rules):
+    if not rules.has_limit_masks():
+        direct = ", ".join(n for n, c in SCHEMES.items() if c.has_limit_masks() and c.INTERPOLATING is None)
         raise OptionError(
-            f"scheme {name!r} has no limit masks (available for loop, catmull_clark and the "
+            f"scheme {name!r} has no limit masks (available for {direct} and the "
             f"interpolating schemes {sorted(INTERPOLATING)})"
         )
-
-
-def _has_masks(rules) -> bool:
-    return hasattr(rules, "limit_masks") or rules.NAME in ("loop", "catmull_clark") or rules.NAME in INTERPOLATING
 
 
 def limit_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) -> LimitMasks:
     """The limit masks of the vertices of one level (``topo``, with that level's sharpness).
 
-    ``rules`` is the scheme object (``SCHEMES[name](**options)``); ``level`` the level's index
-    (needed where a Catmull-Clark vertex next to an n-gon is refined once first).
+    ``rules`` is the scheme object (``SCHEMES[name](**options)``), which gives them
+    (:meth:`~subdiv_jax.schemes.base.Scheme.limit_masks`); ``level`` the level's index (needed
+    where a Catmull-Clark vertex next to an n-gon is refined once first).
 
     Raises:
         OptionError: the scheme has no limit masks.
     """
-    own = getattr(rules, "limit_masks", None)
-    if own is not None:
-        return own(topo, sharp, level)
-    name = rules.NAME
-    if name in INTERPOLATING:
-        eye = sp.identity(topo.n_vertices, format="csr")
-        return LimitMasks(position=eye, tangent_error=f"{name}: {INTERPOLATING[name]}")
-    if name == "loop":
-        from .schemes.loop import beta_table
+    masks = rules.limit_masks(topo, sharp, level)
+    if masks is None:
+        check_scheme(rules, learnable=False)
+        raise AssertionError("unreachable")
+    return masks
 
-        ring = _Ring(topo, sharp)
-        beta = beta_table(rules.beta, max(int(ring.count.max()), 1))
-        return _loop_masks(ring, beta)
-    if name == "catmull_clark":
-        return _catmark_masks(rules, topo, sharp, level)
-    check_scheme(rules, learnable=False)
-    raise AssertionError("unreachable")
+
+def loop_masks(topo: Topology, sharp: creases.Sharpness, beta_table) -> LimitMasks:
+    """Loop's masks (see the module docstring); ``beta_table(max_valence)`` gives the scheme's
+    vertex weight per valence."""
+    ring = _Ring(topo, sharp)
+    return _loop_masks(ring, beta_table(max(int(ring.count.max()), 1)))
+
+
+def catmark_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) -> LimitMasks:
+    """Catmull-Clark's masks (see the module docstring); ``rules`` refines once next to n-gons."""
+    return _catmark_masks(rules, topo, sharp, level)
 
 
 def plan_masks(plan) -> LimitMasks:

@@ -27,6 +27,7 @@ from .evaluator.stam import MAX_POWER, stam_tables
 from .patch_bases import power_matrix
 from .patch_table import SHALLOW_LEVELS, PatchTable, iso_cells
 from .patches import _csr
+from .ptex import quad_ptex
 from .stencil import frozen
 
 MAX_TREE_NODES = 250_000  # adaptive sub-faces kept in one table (semi-sharp creases grow 2^depth)
@@ -193,12 +194,12 @@ def _iso_cells(ev):
     levels = ev.isolation_levels
     face = np.searchsorted(ev.ptex_offsets, np.arange(ev.n_ptex), side="right") - 1
     quad_like = ev.faces.sizes[face] == len(ev._patches.ROT)
-    steps = np.where(quad_like | (ev.scheme == "loop"), levels, levels - 1)
+    steps = np.where(quad_like | (not quad_ptex(ev.scheme)), levels, levels - 1)
     cells = 4 ** levels
     iso_node = np.zeros((ev.n_ptex, cells), dtype=np.int64)
     for s in np.unique(steps):
         fid = np.nonzero(steps == s)[0]
-        if ev.scheme == "catmull_clark":
+        if quad_ptex(ev.scheme):
             g = (np.arange(2**s) + 0.5) / 2**s
             centres = np.stack(np.meshgrid(g, g, indexing="xy"), -1).reshape(-1, 2)
         else:

@@ -37,9 +37,11 @@ from .errors import ParameterError
 from .evaluator.stam import MAX_POWER
 from .patch_bases import monomial_jets, power_jets
 from .patches import _Quads, _Triangles
+from .ptex import quad_ptex
+from .schemes import SCHEMES
 from .stencil import thawed
 
-_FRAMES = {"catmull_clark": _Quads, "loop": _Triangles}
+_FRAMES = {"bicubic": _Quads, "loop_box": _Triangles}  # by the schemes' PATCH trait
 SHALLOW_LEVELS = 4  # Stam's sub-patches of levels 0..4 are tabled per call; deeper ones per query
 
 
@@ -158,13 +160,13 @@ def _compose(d, t, xp=jnp):
 
 def _child_index(scheme: str, st, xp=jnp):
     s, t = st[:, 0], st[:, 1]
-    if scheme == "catmull_clark":
+    if quad_ptex(scheme):
         return xp.where(s >= 0.5, xp.where(t >= 0.5, 2, 1), xp.where(t >= 0.5, 3, 0))
     return xp.where(s >= 0.5, 1, xp.where(t >= 0.5, 2, xp.where(s + t < 0.5, 0, 3)))
 
 
 def _clip(scheme: str, uv):
-    if scheme == "catmull_clark":
+    if quad_ptex(scheme):
         return jnp.clip(uv, 0.0, 1.0)
     uv = jnp.maximum(uv, 0.0)
     s = uv.sum(axis=1, keepdims=True)
@@ -176,7 +178,7 @@ def iso_cells(scheme: str, iso_levels: int, steps, uv):
     child indices of ``steps [M]`` levels, in base 4) and the map to that face's coordinates.
     Runs on numpy arrays too (the host builds the table with it)."""
     xp = np if isinstance(uv, np.ndarray) else jnp
-    child = xp.asarray(_FRAMES[scheme].CHILD, dtype=uv.dtype)
+    child = xp.asarray(_FRAMES[SCHEMES[scheme].PATCH].CHILD, dtype=uv.dtype)
     m = uv.shape[0]
     t = xp.broadcast_to(xp.eye(2, 3, dtype=uv.dtype), (m, 2, 3))
     cell = xp.zeros(m, dtype=np.int32)
@@ -197,7 +199,7 @@ class _Located(NamedTuple):
 
 def _locate(table: PatchTable, fid, uv) -> _Located:
     """Each query's patch, table entry and local coordinates (no gradient flows here)."""
-    fr = _FRAMES[table.scheme]
+    fr = _FRAMES[SCHEMES[table.scheme].PATCH]
     uv = jax.lax.stop_gradient(_clip(table.scheme, uv))
     rot_maps = jnp.asarray(fr.ROT, dtype=uv.dtype)
     child = jnp.asarray(fr.CHILD, dtype=uv.dtype)
@@ -216,7 +218,7 @@ def _locate(table: PatchTable, fid, uv) -> _Located:
     # Stam's case: the level k = floor(-log2 level(st)) sub-face at the vertex, and the regular
     # child of it that holds the query (the limit point below 2^-MAX_POWER and at the vertex).
     st = _apply(local, uv)
-    level = st.max(axis=1) if table.scheme == "catmull_clark" else st.sum(axis=1)
+    level = st.max(axis=1) if quad_ptex(table.scheme) else st.sum(axis=1)
     _, expo = jnp.frexp(level)
     k = jnp.where(level > 0, jnp.maximum(-expo, 0), MAX_POWER + 1)
     k = jnp.where(level >= 1, 0, k)
@@ -252,7 +254,7 @@ def _chain(rows: list, lin) -> list:
 
 
 def _basis(table: PatchTable) -> str:
-    return "bicubic" if table.scheme == "catmull_clark" else "loop_box"
+    return SCHEMES[table.scheme].PATCH
 
 
 def _located(table: PatchTable, fid, uv, dtype):

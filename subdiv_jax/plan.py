@@ -36,13 +36,15 @@ from .errors import NonFiniteError, NonManifoldVertexWarning, OptionError, Preci
 from .mesh import Faces, as_faces, require_arity
 from .parameters import checked_bounds, override_parameters, sharpness_bounds
 from .plan_info import PlanInfo, _last_level_limit
-from .schemes import SCHEMES
+from .schemes import SCHEMES, named
+from .schemes.base import Scheme
 from .stencil import Stencil, weight_dtype
 from .topology import build_topology
 
 BOUNDARY_MODES = ("edge_only", "edge_and_corner")
-#: Schemes whose maps are affine in a fading crease's sharpness (``learnable_sharpness=True``).
-SHARPNESS_SCHEMES = ("loop", "catmull_clark")
+#: Schemes whose maps are affine in a fading crease's sharpness (``learnable_sharpness=True``;
+#: the schemes' ``LEARNABLE_SHARPNESS`` trait).
+SHARPNESS_SCHEMES = tuple(name for name, cls in SCHEMES.items() if cls.LEARNABLE_SHARPNESS)
 EVALUATIONS = ("levels", "factorised")
 
 
@@ -334,7 +336,7 @@ def _apply_tangents(plan: Plan, maps: limit_rules.LimitStencils, cage: Array, pa
 
 def plan(
     faces,
-    scheme: str = "loop",
+    scheme: str | Scheme = "loop",
     levels: int = 1,
     *,
     n_vertices: int | None = None,
@@ -356,7 +358,9 @@ def plan(
     Args:
         faces: ``[F, k]`` vertex indices, a ``-1``-padded array or list of lists for mixed
             polygons, or a ``trimesh.Trimesh``.
-        scheme: one of ``subdiv_jax.schemes.SCHEMES``.
+        scheme: one of ``subdiv_jax.schemes.SCHEMES``, or a scheme object (``sj.Loop(beta="warren")``),
+            whose options become the plan's (a keyword option it was also given is an
+            :class:`OptionError`).
         levels: number of refinement steps (0 gives the identity).
         n_vertices: number of control vertices (default ``max(faces) + 1``); unreferenced vertices
             are kept and map to themselves.
@@ -386,6 +390,7 @@ def plan(
     Raises:
         SubdivError: any problem with the input, with the offending face, edge or vertex named.
     """
+    scheme, scheme_options = named(scheme, scheme_options)
     if not isinstance(scheme, str) or scheme not in SCHEMES:
         raise OptionError(f"unknown scheme {scheme!r}; choose from {sorted(SCHEMES)}")
     if not isinstance(levels, (int, np.integer)) or isinstance(levels, bool) or levels < 0:
@@ -410,7 +415,7 @@ def plan(
     parameters = rules.parameters(topo)
     tags = None
     if learnable_sharpness:
-        if scheme not in SHARPNESS_SCHEMES or crease_method != "uniform":
+        if not rules.LEARNABLE_SHARPNESS or crease_method != "uniform":
             raise OptionError(
                 f"learnable_sharpness needs crease_method='uniform' and a scheme in {SHARPNESS_SCHEMES}"
             )

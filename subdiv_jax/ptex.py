@@ -39,9 +39,16 @@ from jaxtyping import Array, Float, Int
 
 from .errors import OptionError, ParameterError
 from .mesh import as_faces, require_arity
+from .schemes import SCHEMES as _CLASSES
 from .topology import build_topology
 
-SCHEMES = ("catmull_clark", "loop")
+#: Schemes with ptex faces: those with a limit patch (the schemes' ``PATCH`` trait).
+SCHEMES = tuple(name for name, cls in _CLASSES.items() if cls.PATCH is not None)
+
+
+def quad_ptex(scheme: str) -> bool:
+    """Whether ``scheme``'s ptex faces are quads (bicubic patches; else triangles, Loop's box spline)."""
+    return _CLASSES[scheme].PATCH == "bicubic"
 MAX_CROSSINGS = 16
 QUAD_CORNERS = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float64)
 TRI_CORNERS = np.array([[0, 0], [1, 0], [0, 1]], dtype=np.float64)
@@ -87,9 +94,9 @@ def _mesh(faces, scheme: str):
     if scheme not in SCHEMES:
         raise OptionError(f"ptex faces are defined for {SCHEMES}, not {scheme!r}")
     base = as_faces(faces)
-    require_arity(base, (3,) if scheme == "loop" else None, scheme)
+    require_arity(base, _CLASSES[scheme].ARITY, scheme)
     sizes = base.sizes
-    per_face = np.where(sizes == 4, 1, sizes) if scheme == "catmull_clark" else np.ones_like(sizes)
+    per_face = np.where(sizes == 4, 1, sizes) if quad_ptex(scheme) else np.ones_like(sizes)
     return base, np.concatenate([[0], np.cumsum(per_face)]).astype(np.int64)
 
 
@@ -146,7 +153,7 @@ def ptex_adjacency(faces, scheme: str = "catmull_clark") -> PtexAdjacency:
     base, offsets = _mesh(faces, scheme)
     topo = build_topology(base)
     n_ptex = int(offsets[-1])
-    n_e = 4 if scheme == "catmull_clark" else 3
+    n_e = 4 if quad_ptex(scheme) else 3
     corners = QUAD_CORNERS if n_e == 4 else TRI_CORNERS
     half = np.broadcast_to(np.arange(2), (n_ptex, n_e, 2))
     edge = np.broadcast_to(np.arange(n_e)[:, None], (n_ptex, n_e, 2))
@@ -222,7 +229,7 @@ def level_to_ptex(faces, scheme: str, levels: int) -> LevelPtex:
     if not isinstance(levels, (int, np.integer)) or isinstance(levels, bool) or levels < 0:
         raise OptionError(f"levels must be a non-negative integer, got {levels!r}")
     base, offsets = _mesh(faces, scheme)
-    quads = scheme == "catmull_clark"
+    quads = quad_ptex(scheme)
     corners = QUAD_CORNERS if quads else TRI_CORNERS
     sizes = base.sizes
     ident = np.array([[1.0, 0, 0], [0, 1, 0]])

@@ -73,8 +73,11 @@ def run(args: argparse.Namespace) -> int:
         check_output_size(n_faces, args.levels)
         scheme_options = {}
         if args.beta is not None:
-            if args.scheme != "loop":
-                raise OptionError(f"--beta applies to --scheme loop only, not {args.scheme}")
+            from .schemes import SCHEMES
+
+            with_beta = [name for name, cls in SCHEMES.items() if "beta" in cls.OPTIONS]
+            if args.scheme not in with_beta:
+                raise OptionError(f"--beta applies to --scheme {' or '.join(with_beta)} only, not {args.scheme}")
             scheme_options["beta"] = args.beta
         start = time.perf_counter()
         with _x64(args.x64):

@@ -208,3 +208,76 @@ def test_evaluator_and_traced_cages_refuse_non_finite_values():
     assert np.isfinite(np.asarray(f(jnp.asarray(np.eye(4, 3))))).all()
     with pytest.raises(Exception, match="NaN or infinite"):
         f(jnp.asarray(cage)).block_until_ready()
+
+
+# --------------------------------------------------------------------------- scheme objects
+def _quad_grid(n=4):
+    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="xy")
+    v = np.stack([xs, ys, 0.1 * np.sin(3 * xs) * np.cos(2 * ys)], -1).reshape(-1, 3)
+    f = [[j * n + i, j * n + i + 1, (j + 1) * n + i + 1, (j + 1) * n + i] for j in range(n - 1) for i in range(n - 1)]
+    return v, np.array(f)
+
+
+@pytest.mark.parametrize(
+    "make, name, options, mesh",
+    [
+        (lambda: sj.Loop(beta="warren"), "loop", dict(beta="warren"), "tri"),
+        (lambda: sj.CatmullClark(), "catmull_clark", {}, "quad"),
+        (lambda: sj.Butterfly(tension=0.02), "butterfly", dict(tension=0.02), "tri"),
+    ],
+)
+def test_a_scheme_object_gives_the_plan_of_its_name_and_options(make, name, options, mesh):
+    v, f = perturbed("bumpy_grid") if mesh == "tri" else _quad_grid()
+    creases = [[7, 8], [8, 9]] if mesh == "tri" else [[5, 6], [6, 10]]  # interior edges
+    tags = dict(creases=creases, crease_sharpness=[1.5, 2.5], corners=[0])
+    by_name = sj.plan(f, name, 2, **tags, **options)
+    by_object = sj.plan(f, make(), 2, **tags)
+    assert by_object.scheme == name and by_object.info.options == by_name.info.options
+    assert (by_object.matrix() != by_name.matrix()).nnz == 0
+    np.testing.assert_array_equal(np.asarray(by_object(v)), np.asarray(by_name(v)))
+    if name != "butterfly":
+        lim = dict(limit=True, **tags)
+        np.testing.assert_array_equal(np.asarray(sj.plan(f, make(), 1, **lim)(v)), np.asarray(sj.plan(f, name, 1, **lim, **options)(v)))
+
+
+def test_a_scheme_object_takes_the_options_it_was_not_given():
+    v, f = perturbed("bumpy_grid")
+    a = sj.plan(f, sj.Loop(beta="warren"), 1, learnable_beta=True)
+    b = sj.plan(f, "loop", 1, beta="warren", learnable_beta=True)
+    np.testing.assert_array_equal(np.asarray(a.params["beta"]), np.asarray(b.params["beta"]))
+    np.testing.assert_array_equal(np.asarray(a(v)), np.asarray(b(v)))
+
+
+def test_a_scheme_object_and_the_same_keyword_option_is_an_option_error():
+    _, f = perturbed("bumpy_grid")
+    with pytest.raises(errors.OptionError, match="'beta'"):
+        sj.plan(f, sj.Loop(beta="warren"), 1, beta="loop")
+    with pytest.raises(errors.OptionError, match="'beta'"):
+        sj.evaluator(f, sj.Loop(beta="warren"), beta="warren")
+    with pytest.raises(errors.OptionError, match="takes no arguments"):
+        sj.plan(f, "catmull_clark", 1, beta="loop")
+
+
+def test_a_scheme_object_gives_the_evaluator_of_its_name():
+    v, f = perturbed("bumpy_grid")
+    rng = np.random.default_rng(0)
+    uv = rng.random((20, 2)) / 2
+    a = sj.evaluator(f, sj.Loop(beta="warren"))
+    b = sj.evaluator(f, "loop", beta="warren")
+    fid = rng.integers(0, a.n_ptex, 20)
+    np.testing.assert_array_equal(np.asarray(a(v, fid, uv)), np.asarray(b(v, fid, uv)))
+
+
+def test_the_scheme_constants_come_from_the_traits():
+    import sys
+
+    from subdiv_jax.schemes import SCHEMES
+
+    plan_module = sys.modules["subdiv_jax.plan"]
+    assert set(plan_module.SHARPNESS_SCHEMES) == {"loop", "catmull_clark"}
+    assert sj.analysis.DUAL_SCHEMES == {"doo_sabin", "midedge", "biquartic"}
+    assert set(sj.limit.INTERPOLATING) == {"butterfly", "kobbelt", "midpoint"}
+    assert set(sj.ptex.SCHEMES) == {"loop", "catmull_clark"}
+    for name, cls in SCHEMES.items():
+        assert cls.NAME == name and cls.has_limit_masks() == (name in {"loop", "catmull_clark"} or cls.INTERPOLATING is not None)
+        assert getattr(sj, cls.__name__) is cls

@@ -10,12 +10,19 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import OptionError
+from ..schemes import SCHEMES
 from ..topology import build_topology
 from .dual import dual_matrix
 from .neighbourhood import _MAX_RING, LocalMatrix, _child_start, _disk, _local_faces, _walk, invariant_block
 
-#: Schemes without a kept central vertex: analysed around an n-gon (:mod:`subdiv_jax.analysis.dual`).
-DUAL_SCHEMES = frozenset({"doo_sabin", "midedge", "biquartic"})
+#: Schemes without a kept central vertex: analysed around an n-gon (:mod:`subdiv_jax.analysis.dual`;
+#: the schemes' ``DUAL`` trait).
+DUAL_SCHEMES = frozenset(name for name, cls in SCHEMES.items() if cls.DUAL)
+
+
+def _dual(scheme) -> bool:
+    cls = SCHEMES.get(scheme) if isinstance(scheme, str) else None
+    return cls is not None and cls.DUAL
 
 
 def curve_schemes() -> tuple[str, ...]:
@@ -28,8 +35,6 @@ def curve_schemes() -> tuple[str, ...]:
 
 
 def surface_schemes() -> tuple[str, ...]:
-    from ..schemes import SCHEMES
-
     return tuple(sorted(SCHEMES))
 
 
@@ -64,7 +69,7 @@ def subdivision_matrix(scheme: str, valence: int | None = None, boundary: bool =
 def local_matrix(scheme: str, valence: int | None = None, boundary: bool = False, *, ring: int | None = None,
                  **scheme_options) -> LocalMatrix:
     """:func:`subdivision_matrix` with its neighbourhood (:class:`LocalMatrix`)."""
-    least = 0 if scheme in DUAL_SCHEMES else 1
+    least = 0 if _dual(scheme) else 1
     if ring is not None and (isinstance(ring, bool) or not isinstance(ring, (int, np.integer)) or ring < least):
         raise OptionError(f"ring must be an integer >= {least}, got {ring!r}")
     if scheme in curve_schemes():
@@ -78,16 +83,17 @@ def local_matrix(scheme: str, valence: int | None = None, boundary: bool = False
             f"unknown scheme {scheme!r}; surface schemes {list(surface_schemes())}, "
             f"curve schemes {list(curve_schemes())}"
         )
-    if scheme in DUAL_SCHEMES and boundary:
+    if _dual(scheme) and boundary:
         raise OptionError(
             f"{scheme!r} is a dual scheme: its analysis is centred on an n-gon, and no boundary "
             "valence survives its steps (after two steps the boundary faces are alike at every valence)"
         )
     quads = _quad_scheme(scheme)
-    regular = (3 if quads else 4) if boundary else (4 if quads else 6)
+    interior = SCHEMES[scheme].REGULAR_VALENCE
+    regular = interior // 2 + 1 if boundary else interior  # a regular boundary vertex: half a disk
     n = regular if valence is None else valence
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < (2 if boundary else 3):
-        what = "corners of the central face" if scheme in DUAL_SCHEMES else (
+        what = "corners of the central face" if _dual(scheme) else (
             f"edges at the {'boundary ' if boundary else ''}centre")
         raise OptionError(f"valence must be an integer >= {2 if boundary else 3} (the number of {what}), got {valence!r}")
     if ring is None:
@@ -106,13 +112,11 @@ def _regular_ring(scheme, quads, options) -> int:
     """The smallest invariant ring at the regular interior valence (cached per scheme and options)."""
     key = (scheme, repr(sorted((k, repr(v)) for k, v in options.items())))
     if key not in _REGULAR_RING:
-        _REGULAR_RING[key] = _surface_matrix(scheme, 4 if quads else 6, False, quads, options).ring
+        _REGULAR_RING[key] = _surface_matrix(scheme, SCHEMES[scheme].REGULAR_VALENCE, False, quads, options).ring
     return _REGULAR_RING[key]
 
 
 def _quad_scheme(scheme: str) -> bool:
-    from ..schemes import SCHEMES
-
     arity = SCHEMES[scheme].ARITY
     return arity is None or 4 in arity
 
@@ -121,7 +125,7 @@ def _surface_matrix(scheme, n, boundary, quads, options, ring=None) -> LocalMatr
     """The smallest invariant neighbourhood's matrix (``ring=None``) or that of ``N_ring``."""
     from ..plan import plan as make_plan
 
-    if scheme in DUAL_SCHEMES:
+    if SCHEMES[scheme].DUAL:
         return dual_matrix(scheme, n, options, ring)
 
     last_error = None

@@ -17,7 +17,9 @@ from .. import creases as crease_rules
 from ..errors import NonManifoldVertexWarning, OptionError, ParameterError, VertexCountError
 from ..mesh import as_faces, require_arity
 from ..patches import _csr, _Quads, _Source, _Triangles
-from ..schemes import SCHEMES
+from ..ptex import SCHEMES as PATCH_SCHEMES
+from ..ptex import quad_ptex
+from ..schemes import SCHEMES, Scheme, named
 from ..stencil import frozen
 from ..topology import build_topology
 from . import host, queries
@@ -44,14 +46,18 @@ class Evaluator:
     """
 
     def __init__(self, faces, scheme, *, max_depth, dtype, plan_options, scheme_options):
-        if scheme not in ("catmull_clark", "loop"):
+        if not isinstance(scheme, str) or scheme not in PATCH_SCHEMES:  # the schemes with a PATCH
             raise OptionError(
-                f"evaluation at parameters is implemented for 'catmull_clark' and 'loop', not {scheme!r}"
+                f"evaluation at parameters is implemented for {' and '.join(map(repr, PATCH_SCHEMES))}, "
+                f"not {scheme!r}"
             )
         if not isinstance(max_depth, (int, np.integer)) or isinstance(max_depth, bool) or max_depth < 0:
             raise OptionError(f"max_depth must be a non-negative integer, got {max_depth!r}")
-        if scheme_options.get("learnable_beta"):
-            raise OptionError("the evaluator bakes the weights into its stencils: learnable_beta is not supported")
+        for name in SCHEMES[scheme].LEARNABLE:
+            if scheme_options.get(f"learnable_{name}"):
+                raise OptionError(
+                    f"the evaluator bakes the weights into its stencils: learnable_{name} is not supported"
+                )
         self.scheme = scheme
         self.max_depth = int(max_depth)
         self.dtype = dtype or jnp.result_type(float)
@@ -60,7 +66,7 @@ class Evaluator:
             self._rules = SCHEMES[scheme](**scheme_options)
         except TypeError as e:
             raise OptionError(f"scheme {scheme!r}: {e}") from None
-        self._patches = _Quads if scheme == "catmull_clark" else _Triangles
+        self._patches = _Quads if quad_ptex(scheme) else _Triangles
         n_vertices = plan_options.pop("n_vertices", None)
         boundary = plan_options.pop("boundary", "edge_only")
         crease_method = plan_options.pop("crease_method", "uniform")
@@ -76,15 +82,9 @@ class Evaluator:
             raise OptionError(f"crease_method must be one of {crease_rules.CREASE_METHODS}, got {crease_method!r}")
         base = as_faces(faces, n_vertices)
         require_arity(base, self._rules.ARITY, scheme)
-        if scheme == "loop":
-            from ..schemes.loop import beta_table
-
-            b6 = beta_table(self._rules.beta, 6)[6]
-            if abs(b6 - 1 / 16) > 1e-12:
-                raise OptionError(
-                    f"beta at valence 6 is {b6}, not 1/16: the regular patches are Loop's box spline "
-                    "only for beta(6) = 1/16 (Loop's and Warren's beta)"
-                )
+        patch_error = self._rules.patch_error()
+        if patch_error is not None:
+            raise OptionError(patch_error)
         self.faces = base
         self.n_vertices = base.n_vertices
         topo = build_topology(base)
@@ -102,7 +102,7 @@ class Evaluator:
                 stacklevel=3,
             )
         sizes = base.sizes
-        if scheme == "catmull_clark":
+        if quad_ptex(scheme):
             per_face = np.where(sizes == 4, 1, sizes)
             self.isolation_levels = 1 if np.all(sizes == 4) else 2
         else:
@@ -261,7 +261,7 @@ def _concrete(x):
 
 def evaluator(
     faces,
-    scheme: str = "catmull_clark",
+    scheme: str | Scheme = "catmull_clark",
     *,
     max_depth: int = DEFAULT_MAX_DEPTH,
     dtype=None,
@@ -279,7 +279,8 @@ def evaluator(
 
     Args:
         faces: as :func:`subdiv_jax.plan` (Catmull-Clark: any polygons; Loop: triangles).
-        scheme: ``"catmull_clark"`` or ``"loop"``.
+        scheme: ``"catmull_clark"`` or ``"loop"`` (the schemes with a limit patch), or a scheme
+            object (``sj.Loop(beta="warren")``; as :func:`subdiv_jax.plan`).
         max_depth: adaptive refinement levels for faces that are neither regular nor next to one
             smooth extraordinary vertex (see :mod:`subdiv_jax.evaluator`), before the (bi)linear
             interpolation of corner limit points.
@@ -297,5 +298,6 @@ def evaluator(
         corners=corners, corner_sharpness=corner_sharpness, crease_method=crease_method,
     )
     del evaluation
+    scheme, scheme_options = named(scheme, scheme_options)
     return Evaluator(faces, scheme, max_depth=max_depth, dtype=dtype, plan_options=plan_options,
                      scheme_options=scheme_options)

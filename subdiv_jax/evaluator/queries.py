@@ -10,6 +10,7 @@ from .. import creases as crease_rules
 from ..errors import OptionError, ParameterError
 from ..mesh import Faces
 from ..patches import _apply_affine, _compose
+from ..ptex import quad_ptex
 from ..topology import build_topology
 
 
@@ -38,7 +39,7 @@ def validate(ev, face_ids, uv):
     out = ~ev._patches.in_domain(uv, 1e-9)
     if np.any(out):
         i = int(np.nonzero(out)[0][0])
-        dom = "[0, 1]^2" if ev.scheme == "catmull_clark" else "the triangle u, v >= 0, u + v <= 1"
+        dom = "[0, 1]^2" if quad_ptex(ev.scheme) else "the triangle u, v >= 0, u + v <= 1"
         raise ParameterError(f"uv[{i}] = {uv[i].tolist()} is outside {dom} ({int(out.sum())} such queries)")
     return fid.astype(np.int64), ev._patches.clip(uv)
 
@@ -52,7 +53,7 @@ def to_level(ev, fid: np.ndarray, uv: np.ndarray):
     t = np.broadcast_to(pt.ROT[0], (m, 2, 3)).copy()
     base = ev._level_faces[0]
     sizes = base.sizes[face]
-    if ev.scheme == "catmull_clark":
+    if quad_ptex(ev.scheme):
         quad = sizes == 4
         i = np.where(quad, pt.child_index(uv), sub)
         t[quad] = pt.CHILD[i[quad]]
@@ -94,7 +95,7 @@ def level_parameters(ev, levels: int) -> tuple[np.ndarray, np.ndarray]:
         i = q % 4
         t = _compose(inv_child[i], t)
         q = q // 4
-    if ev.scheme == "catmull_clark":
+    if quad_ptex(ev.scheme):
         f = base.face_of_corner[q]
         i = q - base.offsets[f]
         quad = base.sizes[f] == 4

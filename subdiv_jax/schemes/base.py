@@ -73,11 +73,48 @@ class LevelRules:
 
 
 class Scheme:
-    """Base of the schemes: subclasses set ``NAME`` and ``ARITY`` and implement ``refine``; a
-    scheme with learnable parameters overrides :meth:`parameters`."""
+    """Base of the schemes: subclasses set ``NAME``, ``ARITY`` and the traits below that differ from
+    the defaults, and implement ``refine``; a scheme with learnable parameters overrides
+    :meth:`parameters`, one with limit masks :meth:`limit_masks`.
+
+    The traits are the facts other modules ask of a scheme (they never test its name):
+
+    * ``NAME``: the name ``sj.plan`` takes (``SCHEMES[NAME]`` is the class).
+    * ``ARITY``: the face sizes it takes (``(3,)`` triangles, ``(4,)`` quads), ``None`` any polygons.
+    * ``OPTIONS``: the names of its constructor's options (``beta``, ``learnable_beta`` ...).
+    * ``REGULAR_VALENCE``: the valence of a regular interior vertex (6 for the triangle schemes,
+      4 for the quad and polygon schemes; a regular boundary vertex has ``REGULAR_VALENCE // 2 + 1``).
+    * ``DUAL``: no old vertex is kept (the scheme is analysed around an ``n``-gon,
+      :mod:`subdiv_jax.analysis.dual`).
+    * ``INTERPOLATING``: ``None``, or for an interpolating scheme (its vertices lie on the limit
+      surface: the limit map is the identity) the text saying why it has no tangent masks.
+    * ``LEARNABLE``: names of its learnable parameters (``plan.params[name]``, built with the option
+      ``learnable_<name>=True``).
+    * ``LEARNABLE_SHARPNESS``: its maps are affine in a fading crease's sharpness
+      (``learnable_sharpness=True``).
+    * ``PATCH``: the kind of limit patch of the evaluator, the patch table and the ptex faces
+      (``"bicubic"``: quad ptex faces, ``"loop_box"``: triangle ptex faces), ``None`` where there
+      is no evaluation at parameters.
+    """
 
     NAME: str
     ARITY: tuple[int, ...] | None = None
+    OPTIONS: tuple[str, ...] = ()
+    REGULAR_VALENCE: int = 4
+    DUAL: bool = False
+    INTERPOLATING: str | None = None
+    LEARNABLE: tuple[str, ...] = ()
+    LEARNABLE_SHARPNESS: bool = False
+    PATCH: str | None = None
+
+    def __new__(cls, *args, **options):
+        self = super().__new__(cls)
+        self.options = dict(options)  # the options as given (``sj.plan`` records them)
+        return self
+
+    def __init__(self, *args, **options):
+        if args or options:  # a scheme without options takes none (as ``object()`` would say)
+            raise TypeError(f"{type(self).__name__}() takes no arguments")
 
     def parameters(self, topo: Topology) -> dict[str, np.ndarray]:
         """Initial tables of the learnable parameters (none by default)."""
@@ -85,6 +122,28 @@ class Scheme:
 
     def refine(self, topo: Topology, sharp: Sharpness, level: int) -> LevelRules:
         raise NotImplementedError
+
+    def limit_masks(self, topo: Topology, sharp: Sharpness, level: int):
+        """The limit masks (:class:`subdiv_jax.limit.LimitMasks`) of one level's vertices, or
+        ``None`` where the scheme has none. By default the identity with no tangents for an
+        interpolating scheme (the reason in the error), else ``None``."""
+        if self.INTERPOLATING is None:
+            return None
+        import scipy.sparse as sp
+
+        from ..limit import LimitMasks
+
+        eye = sp.identity(topo.n_vertices, format="csr")
+        return LimitMasks(position=eye, tangent_error=f"{self.NAME}: {self.INTERPOLATING}")
+
+    def patch_error(self) -> str | None:
+        """Why the evaluator's patches (``PATCH``) do not hold for these options, or ``None``."""
+        return None
+
+    @classmethod
+    def has_limit_masks(cls) -> bool:
+        """Whether :meth:`limit_masks` gives masks (the scheme overrides it, or is interpolating)."""
+        return cls.INTERPOLATING is not None or cls.limit_masks is not Scheme.limit_masks
 
 
 def smooth_edges(child: Topology) -> np.ndarray:

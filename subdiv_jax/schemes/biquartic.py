@@ -145,6 +145,7 @@ class Biquartic(Scheme):
 
     NAME = "biquartic"
     ARITY = None
+    DUAL = True
 
 
 

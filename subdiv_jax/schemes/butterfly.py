@@ -204,6 +204,15 @@ class Butterfly(Scheme):
 
     NAME = "butterfly"
     ARITY = ARITY
+    OPTIONS = ("tension", "learnable_tension")
+    REGULAR_VALENCE = 6
+    LEARNABLE = ("tension",)
+    INTERPOLATING = (
+        "the modified butterfly's limit tangents are left eigenvectors of its 2-ring subdivision "
+        "matrix, which depend on the valences of the neighbours as well (Zorin, Schroeder, Sweldens "
+        "1996); no closed-form tangent masks are implemented (refine and use face normals, or "
+        "subdiv_jax.analysis.analyse('butterfly', n) for the local eigenvectors)"
+    )
 
     def __init__(self, *, tension=0.0, learnable_tension: bool = False):
         try:

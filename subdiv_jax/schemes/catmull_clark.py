@@ -70,7 +70,14 @@ class CatmullClark(Scheme):
 
     NAME = "catmull_clark"
     ARITY = None
+    LEARNABLE_SHARPNESS = True
+    PATCH = "bicubic"
 
+    def limit_masks(self, topo: Topology, sharp: creases.Sharpness, level: int):
+        """Catmull-Clark's limit masks (:mod:`subdiv_jax.limit`)."""
+        from ..limit import catmark_masks
+
+        return catmark_masks(self, topo, sharp, level)
 
     def refine(self, topo: Topology, sharp: creases.Sharpness, level: int) -> LevelRules:
         """Stencils of one Catmull-Clark level with the given sharpness."""

@@ -230,6 +230,7 @@ class DooSabin(Scheme):
 
     NAME = "doo_sabin"
     ARITY = None
+    DUAL = True
 
 
 

@@ -110,6 +110,11 @@ class Kobbelt(Scheme):
 
     NAME = "kobbelt"
     ARITY = ARITY
+    OPTIONS = ("tension",)
+    INTERPOLATING = (
+        "Kobbelt's interpolatory quad scheme has no closed-form tangent masks here (they are left "
+        "eigenvectors of its 2-ring subdivision matrix); refine and use face normals instead"
+    )
 
     def __init__(self, *, tension: float = 1 / 16):
         try:

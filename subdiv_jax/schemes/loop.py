@@ -124,6 +124,11 @@ class Loop(Scheme):
 
     NAME = "loop"
     ARITY = ARITY
+    OPTIONS = ("beta", "learnable_beta")
+    REGULAR_VALENCE = 6
+    LEARNABLE = ("beta",)
+    LEARNABLE_SHARPNESS = True
+    PATCH = "loop_box"
 
     def __init__(self, *, beta="loop", learnable_beta=False):
         beta_table(beta, 0)  # validates the option
@@ -139,6 +144,21 @@ class Loop(Scheme):
             return {}
         table = beta_table(self.beta, max(int(topo.valence.max()), 6))
         return {"beta": table[topo.valence] if self.per_vertex else table}
+
+    def limit_masks(self, topo: Topology, sharp: creases.Sharpness, level: int):
+        """Loop's limit masks with this scheme's beta (:mod:`subdiv_jax.limit`)."""
+        from ..limit import loop_masks
+
+        return loop_masks(topo, sharp, lambda max_valence: beta_table(self.beta, max_valence))
+
+    def patch_error(self) -> str | None:
+        b6 = beta_table(self.beta, 6)[6]
+        if abs(b6 - 1 / 16) > 1e-12:
+            return (
+                f"beta at valence 6 is {b6}, not 1/16: the regular patches are Loop's box spline "
+                "only for beta(6) = 1/16 (Loop's and Warren's beta)"
+            )
+        return None
 
     def refine(self, topo: Topology, sharp: creases.Sharpness, level: int) -> LevelRules:
         """Stencils of one Loop level for a triangle mesh with the given sharpness."""

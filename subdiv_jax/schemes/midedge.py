@@ -65,6 +65,7 @@ class Midedge(Scheme):
 
     NAME = "midedge"
     ARITY = None
+    DUAL = True
 
 
 

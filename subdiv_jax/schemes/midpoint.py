@@ -30,8 +30,11 @@ class Midpoint(Scheme):
 
     NAME = "midpoint"
     ARITY = (3,)
-
-
+    REGULAR_VALENCE = 6
+    INTERPOLATING = (
+        "the midpoint scheme's limit surface is the cage itself, flat on each face: it has no "
+        "tangent plane at a vertex (use face normals)"
+    )
 
     def refine(self, topo: Topology, sharp: creases.Sharpness, level: int) -> LevelRules:
         n_v, n_e = topo.n_vertices, topo.n_edges

@@ -154,6 +154,7 @@ class Sqrt3(Scheme):
 
     NAME = "sqrt3"
     ARITY = ARITY
+    REGULAR_VALENCE = 6
 
 
     def refine(self, topo: Topology, sharp: creases.Sharpness, level: int) -> LevelRules:
