@@ -26,7 +26,7 @@ from .evaluator.queries import to_level
 from .evaluator.stam import MAX_POWER, stam_tables
 from .patch_bases import power_matrix
 from .patch_table import SHALLOW_LEVELS, PatchTable, iso_cells
-from .patches import _csr
+from .patches import coo_to_csr
 from .ptex import quad_ptex
 from .stencil import frozen
 
@@ -74,7 +74,7 @@ class _Patches:
 
 def _selection(idx: np.ndarray, n_src: int) -> sp.csr_matrix:
     """Rows picking the points ``idx [F, N]`` (``[F * N, n_src]``)."""
-    return _csr(np.arange(idx.size), idx.reshape(-1), np.ones(idx.size), (idx.size, n_src))
+    return coo_to_csr(np.arange(idx.size), idx.reshape(-1), np.ones(idx.size), (idx.size, n_src))
 
 
 def _power(rows: sp.csr_matrix, conv: np.ndarray) -> sp.csr_matrix:

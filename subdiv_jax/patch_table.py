@@ -36,12 +36,12 @@ from jaxtyping import Array, Float, Int
 from .errors import ParameterError
 from .evaluator.stam import MAX_POWER
 from .patch_bases import monomial_jets, power_jets
-from .patches import _Quads, _Triangles
+from .patches import QuadPatches, TrianglePatches
 from .ptex import quad_ptex
 from .schemes import SCHEMES
 from .stencil import thawed
 
-_FRAMES = {"bicubic": _Quads, "loop_box": _Triangles}  # by the schemes' PATCH trait
+_FRAMES = {"bicubic": QuadPatches, "loop_box": TrianglePatches}  # by the schemes' PATCH trait
 SHALLOW_LEVELS = 4  # Stam's sub-patches of levels 0..4 are tabled per call; deeper ones per query
 
 

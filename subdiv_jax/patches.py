@@ -1,6 +1,6 @@
 """Patches of one mesh level, on the host: the frames of the parameter plane, the level with its
-sharpness and its map from the cage (:class:`_Source`), and per scheme (:class:`_Quads`:
-Catmull-Clark's bicubic patches; :class:`_Triangles`: Loop's box-spline patches) how a face is
+sharpness and its map from the cage (:class:`PatchSource`), and per scheme (:class:`QuadPatches`:
+Catmull-Clark's bicubic patches; :class:`TrianglePatches`: Loop's box-spline patches) how a face is
 classified (regular, with phantom points; one extraordinary vertex; other), its control points
 and the canonical neighbourhood of an extraordinary vertex. The evaluator's host path and the
 patch table (subdiv_jax.patch_build) both read the surface through these.
@@ -22,11 +22,11 @@ from .topology import Topology
 # Affine maps of the parameter plane: [.., 2, 3] acting on (u, v, 1).
 
 
-def _aff(rows) -> np.ndarray:
+def affine_rows(rows) -> np.ndarray:
     return np.asarray(rows, dtype=np.float64).reshape(2, 3)
 
 
-def _compose(d: np.ndarray, t: np.ndarray) -> np.ndarray:
+def compose_affine(d: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``d o t`` for stacks ``[M, 2, 3]`` (``d`` may be ``[2, 3]``)."""
     d = np.broadcast_to(d, t.shape)
     lin = np.einsum("mij,mjk->mik", d[:, :, :2], t[:, :, :2])
@@ -34,11 +34,11 @@ def _compose(d: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.concatenate([lin, off[:, :, None]], axis=2)
 
 
-def _apply_affine(t: np.ndarray, uv: np.ndarray) -> np.ndarray:
+def apply_affine(t: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return np.einsum("mij,mj->mi", t[:, :, :2], uv) + t[:, :, 2]
 
 
-def _scale(t: np.ndarray, s: np.ndarray) -> np.ndarray:
+def scale_affine(t: np.ndarray, s: np.ndarray) -> np.ndarray:
     return t * s[:, None, None]
 
 
@@ -49,7 +49,7 @@ def _scale(t: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 
 @dataclass
-class _Source:
+class PatchSource:
     """A mesh level (or a union of refined neighbourhoods) with sharpness and its cage map."""
 
     topo: Topology
@@ -72,7 +72,7 @@ class _Source:
         self.edge_zero = self.sharp.edge == 0
 
 
-def _csr(rows, cols, vals, shape) -> sp.csr_matrix:
+def coo_to_csr(rows, cols, vals, shape) -> sp.csr_matrix:
     m = sp.csr_matrix((np.asarray(vals, np.float64), (rows, cols)), shape=shape)
     m.sum_duplicates()
     m.eliminate_zeros()
@@ -83,17 +83,17 @@ def _csr(rows, cols, vals, shape) -> sp.csr_matrix:
 # Catmull-Clark patches.
 
 
-class _Quads:
+class QuadPatches:
     """Bicubic patches of a quad level (Catmull-Clark after one or two levels)."""
 
     basis = "bicubic"
     n_ctrl = 16
     # The frame of corner r of a quad: (u, v) -> coordinates with corner r at (0, 0).
     ROT = np.stack([
-        _aff([[1, 0, 0], [0, 1, 0]]),
-        _aff([[0, 1, 0], [-1, 0, 1]]),
-        _aff([[-1, 0, 1], [0, -1, 1]]),
-        _aff([[0, -1, 1], [1, 0, 0]]),
+        affine_rows([[1, 0, 0], [0, 1, 0]]),
+        affine_rows([[0, 1, 0], [-1, 0, 1]]),
+        affine_rows([[-1, 0, 1], [0, -1, 1]]),
+        affine_rows([[0, -1, 1], [1, 0, 0]]),
     ])
     CHILD = 2.0 * ROT  # the child of corner i holds the quadrant at corner i, in its own frame
     # Grid coordinates (i - 1, j - 1) of control point 4 j + i (for the bilinear fallback).
@@ -128,7 +128,7 @@ class _Quads:
 
     # -- classification ------------------------------------------------------------------------
     @staticmethod
-    def classify(src: _Source, f: np.ndarray):
+    def classify(src: PatchSource, f: np.ndarray):
         """``(kind, rot, valence, sharp_sides)`` of faces ``f``: kind 0 regular (with phantom
         sides ``sharp_sides [F, 4]`` along edges ``h_0..h_3``), 1 extraordinary vertex at corner
         ``rot`` of ``valence``, 2 other."""
@@ -189,7 +189,7 @@ class _Quads:
         return a, b, d
 
     @classmethod
-    def regular_points(cls, src: _Source, f: np.ndarray, rot: np.ndarray, sides: np.ndarray):
+    def regular_points(cls, src: PatchSource, f: np.ndarray, rot: np.ndarray, sides: np.ndarray):
         """``(index [F, 16], weights [F, 16, 16])``: the bicubic control points of faces ``f`` in
         the frame of corner ``rot``, with phantom points on the infinitely sharp ``sides``."""
         t = src.topo
@@ -285,19 +285,19 @@ class _FakeSource:
 # Loop patches.
 
 
-class _Triangles:
+class TrianglePatches:
     """Box-spline patches of a triangle level (Loop after one level)."""
 
     basis = "loop_box"
     n_ctrl = 12
     ROT = np.stack([
-        _aff([[1, 0, 0], [0, 1, 0]]),
-        _aff([[0, 1, 0], [-1, -1, 1]]),
-        _aff([[-1, -1, 1], [1, 0, 0]]),
+        affine_rows([[1, 0, 0], [0, 1, 0]]),
+        affine_rows([[0, 1, 0], [-1, -1, 1]]),
+        affine_rows([[-1, -1, 1], [1, 0, 0]]),
     ])
     # Children (a, ab, ca), (b, bc, ab), (c, ca, bc) hold the corner triangles, (ab, bc, ca) the
     # middle one; each in its own frame.
-    CHILD = np.concatenate([2.0 * ROT, _aff([[2, 2, -1], [-2, 0, 1]])[None]])
+    CHILD = np.concatenate([2.0 * ROT, affine_rows([[2, 2, -1], [-2, 0, 1]])[None]])
     LATTICE = LOOP_LATTICE
 
     @staticmethod
@@ -329,7 +329,7 @@ class _Triangles:
         return np.stack([1 - u - v, u, v], axis=1)
 
     @staticmethod
-    def classify(src: _Source, f: np.ndarray):
+    def classify(src: PatchSource, f: np.ndarray):
         t = src.topo
         h0 = t.faces.offsets[f]
         hs = np.stack([h0, h0 + 1, h0 + 2], axis=1)
@@ -347,7 +347,7 @@ class _Triangles:
         )
         nxt, opp = [1, 2, 0], [2, 0, 1]
         side = ea & crease_end & crease_end[:, nxt] & smooth6[:, opp] & za[:, nxt] & za[:, opp]
-        side &= _Triangles._three_faces_each_end(src, hs)
+        side &= TrianglePatches._three_faces_each_end(src, hs)
         boundary = side.any(axis=1) & ~regular
         ev_corner = smooth & ~smooth6
         n_ev = ev_corner.sum(axis=1)
@@ -360,7 +360,7 @@ class _Triangles:
         return kind, np.where(kind == 2, 0, rot), np.where(ev, val, 0), sides
 
     @staticmethod
-    def _three_faces_each_end(src: _Source, hs: np.ndarray) -> np.ndarray:
+    def _three_faces_each_end(src: PatchSource, hs: np.ndarray) -> np.ndarray:
         """``[F, 3]``: side ``h_i`` (``c_i -> c_{i+1}``) has three faces on the triangle's side at
         both ends before the next infinitely sharp edge (a boundary, or an interior crease,
         whose two sides then subdivide apart): the lattice of a regular boundary patch."""
@@ -402,7 +402,7 @@ class _Triangles:
         return np.stack(cols, axis=1)
 
     @classmethod
-    def regular_points(cls, src: _Source, f: np.ndarray, rot: np.ndarray, sides: np.ndarray):
+    def regular_points(cls, src: PatchSource, f: np.ndarray, rot: np.ndarray, sides: np.ndarray):
         """``(index [F, 12], weights [F, 12, 12])`` of regular triangles in the frame of corner
         ``rot``; with ``sides[:, 0]`` the side ``h_0`` is a boundary: the three points across it
         are phantoms ``p_a + p_b - p_mirror`` (mirror image across the line of ``h_0``)."""

@@ -35,7 +35,7 @@ from . import limit as limit_rules
 from .errors import NonFiniteError, NonManifoldVertexWarning, OptionError, PrecisionWarning, VertexCountError
 from .mesh import Faces, as_faces, require_arity
 from .parameters import checked_bounds, override_parameters, sharpness_bounds
-from .plan_info import PlanInfo, _last_level_limit
+from .plan_info import PlanInfo, last_level_limit
 from .schemes import SCHEMES, named
 from .schemes.base import Scheme
 from .stencil import Stencil, weight_dtype
@@ -539,7 +539,7 @@ def _refine_levels(rules, topo, sharp, base_faces, report, packer, parameters, *
         dtype=dtype,
         tags={k: None if v is None else np.asarray(v) for k, v in (given_tags or {}).items()},
         limit=limit_rules.limit_masks(rules, topo, sharp, levels) if limit else None,
-        limit_source=None if limit else partial(_last_level_limit, rules, base_faces, base_sharp, levels),
+        limit_source=None if limit else partial(last_level_limit, rules, base_faces, base_sharp, levels),
     )
     limit_maps = limit_rules.LimitStencils.from_masks(info.limit, dtype) if limit else None
     face_levels = tuple(jnp.asarray(f.as_array(), dtype=jnp.int32) for f in all_faces)

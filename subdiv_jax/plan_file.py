@@ -35,7 +35,7 @@ from . import limit as limit_rules
 from .errors import MeshFileError, OptionError
 from .mesh import as_faces
 from .plan import LevelMap, ParameterMap, Plan
-from .plan_info import PlanInfo, _last_level_limit
+from .plan_info import PlanInfo, last_level_limit
 from .schemes import SCHEMES
 from .stencil import Stencil, Table
 from .topology import build_topology
@@ -279,4 +279,4 @@ def _limit_from_inputs(info: PlanInfo):
     sharp, _ = crease_rules.initial_sharpness(
         topo, boundary=info.options["boundary"], crease_method=info.options["crease_method"], **info.tags
     )
-    return _last_level_limit(rules, info.faces[0], sharp, info.levels)
+    return last_level_limit(rules, info.faces[0], sharp, info.levels)

@@ -1,6 +1,6 @@
 """The host-side description of a plan (:class:`PlanInfo`): static in the pytree, equal for plans
 that compile to one program; its mesh-specific data (faces, matrices, report, limit masks) are
-kept on the host or rebuilt on demand (:func:`_last_level_limit`).
+kept on the host or rebuilt on demand (:func:`last_level_limit`).
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ class PlanInfo:
         return f"PlanInfo(scheme={self.scheme!r}, levels={self.levels}, {self.n_vertices[0]} -> {self.n_vertices[-1]} vertices)"
 
 
-def _last_level_limit(rules, faces: Faces, sharp, levels: int):
+def last_level_limit(rules, faces: Faces, sharp, levels: int):
     """The limit masks of a plan's last level, from its control mesh and level-0 sharpness (for a
     plan built without ``limit=True``: its host work once more, without packing)."""
     topo = build_topology(faces)

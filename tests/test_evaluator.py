@@ -348,9 +348,9 @@ def test_bad_queries_and_options_raise_clear_errors():
 def _tri_lattice_mesh(k=4):
     """The canonical valence-6 neighbourhood with planar lattice positions (sector s point (a, b)
     at a e_s + b e_{s+1}, e_s at angle s pi / 3), and its face 0 = (0, e_0, e_1)."""
-    from subdiv_jax.patches import _Triangles
+    from subdiv_jax.patches import TrianglePatches
 
-    faces, f0 = _Triangles.canonical(6, k)
+    faces, f0 = TrianglePatches.canonical(6, k)
     e = np.array([[np.cos(np.pi / 3 * s), np.sin(np.pi / 3 * s)] for s in range(6)])
     pts = [(a, b) for a in range(k + 1) for b in range(k + 1 - a) if a >= 1 and b >= 1]
     per = k + len(pts)
@@ -366,11 +366,11 @@ def test_loop_box_spline_table_is_the_limit_of_our_loop_stencils():
     vertices inside a regular triangle are the basis functions there; 15 lattice points fix a
     quartic, and the level-3 points (45) check it. Compared with the module's exact table."""
     from subdiv_jax.patch_bases import _LOOP_BASIS_TABLE, LOOP_MONOMIALS
-    from subdiv_jax.patches import _Triangles
+    from subdiv_jax.patches import TrianglePatches
 
     faces, f0, x, e = _tri_lattice_mesh()
     topo0 = sj.build_topology(sj.as_faces(faces))
-    ctrl = _Triangles.ev_points(topo0, np.array([topo0.faces.offsets[f0]]), 6)[0]
+    ctrl = TrianglePatches.ev_points(topo0, np.array([topo0.faces.offsets[f0]]), 6)[0]
     for level, n_points in ((2, 15), (3, 45)):
         p = sj.plan(faces, "loop", level)
         s = p.matrix()
@@ -399,9 +399,9 @@ def test_loop_regular_triangle_is_the_box_spline_of_its_12_points():
     uv = rng.random((30, 2))
     uv = np.where(uv.sum(1, keepdims=True) > 1, 1 - uv, uv)
     topo0 = sj.build_topology(sj.as_faces(faces))
-    from subdiv_jax.patches import _Triangles
+    from subdiv_jax.patches import TrianglePatches
 
-    ctrl = _Triangles.ev_points(topo0, np.array([topo0.faces.offsets[f0]]), 6)[0]
+    ctrl = TrianglePatches.ev_points(topo0, np.array([topo0.faces.offsets[f0]]), 6)[0]
     want = np.asarray(loop_box_basis(jnp.asarray(uv))) @ v[ctrl]
     np.testing.assert_allclose(np.asarray(ev(v, np.full(30, f0), uv)), want, atol=1e-14)
 

@@ -12,7 +12,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..topology import build_topology
 from .dual import map_disk, refined_centre
-from .neighbourhood import LocalMatrix, _disk, _pad_first, _walk
+from .neighbourhood import LocalMatrix, pad_first, ring_disk, ring_walk
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ class CharacteristicMap:
     eigenvalues: tuple
 
 
-def _surface_map(scheme, local: LocalMatrix, basis: np.ndarray, values, boundary, levels, options) -> CharacteristicMap:
+def surface_map(scheme, local: LocalMatrix, basis: np.ndarray, values, boundary, levels, options) -> CharacteristicMap:
     from ..plan import plan as make_plan
 
     # A disk just larger than N_k: refined rows that reach its rim are not used anyway.
@@ -47,8 +47,8 @@ def _surface_map(scheme, local: LocalMatrix, basis: np.ndarray, values, boundary
         faces, vertices = map_disk(int(np.sum(local.layer == 0)), local.ring)
     else:
         n = int(build_topology(local.mesh_faces).valence[0])
-        faces = _disk(n, local.ring + 2, local.faces.shape[1] == 4, boundary)
-        vertices, _ = _walk(build_topology(faces), 0, 0, local.ring)  # the same order as local.parent
+        faces = ring_disk(n, local.ring + 2, local.faces.shape[1] == 4, boundary)
+        vertices, _ = ring_walk(build_topology(faces), 0, 0, local.ring)  # the same order as local.parent
     if len(vertices) != len(local.parent):  # pragma: no cover - the walk is canonical
         raise AssertionError("the characteristic map's disk does not hold the neighbourhood")
     p = make_plan(faces, scheme, levels * local.steps, **options)
@@ -61,12 +61,12 @@ def _surface_map(scheme, local: LocalMatrix, basis: np.ndarray, values, boundary
     absm = abs(m)
     complete = np.isclose(absm @ inside.astype(np.float64), absm @ np.ones(faces.n_vertices), atol=1e-12, rtol=0)
     pts = m @ control
-    fine = _pad_first(p.faces)
+    fine = pad_first(p.faces)
     ok = np.all(complete[fine], axis=1)
     # The faces joined to the centre: vertex 0 in every level, or a corner of the refined n-gon.
     centre = refined_centre(m, vertices[local.layer == 0]) if local.face_centred else 0
     fine = _component(fine[ok], centre)
-    areas = _signed_areas(pts, fine)
+    areas = signed_areas(pts, fine)
     sign = np.sign(areas.sum()) or 1.0
     regular = bool(len(areas) and np.all(areas * sign > 1e-14 * np.abs(areas).max()))
     loops = _outlines(fine)
@@ -94,7 +94,7 @@ def _whiten(xy: np.ndarray) -> np.ndarray:
     return xy @ u @ np.diag(w ** -0.5) @ u.T  # symmetric positive definite: keeps orientation
 
 
-def _signed_areas(pts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+def signed_areas(pts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     x, y = pts[faces, 0], pts[faces, 1]
     return 0.5 * np.sum(x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y, axis=1)
 
@@ -144,7 +144,7 @@ def _outlines(faces: np.ndarray) -> list[np.ndarray]:
     return loops
 
 
-def _curve_map(scheme, local: LocalMatrix, vec, value, boundary, levels, options) -> CharacteristicMap:
+def curve_map(scheme, local: LocalMatrix, vec, value, boundary, levels, options) -> CharacteristicMap:
     from .. import curves
 
     n_points = 33

@@ -27,7 +27,7 @@ import numpy as np
 from ..errors import OptionError
 from ..mesh import Faces
 from ..topology import build_topology
-from .neighbourhood import _MAX_RING, LocalMatrix, _disk, _local_faces, invariant_block, walk_from
+from .neighbourhood import MAX_RING, LocalMatrix, faces_among, invariant_block, ring_disk, walk_from
 
 _TIE = 1e-12
 
@@ -35,7 +35,7 @@ _TIE = 1e-12
 def face_disk(n: int, rings: int) -> Faces:
     """An ``n``-gon (face 0, corners ``0 .. n-1`` counter-clockwise) with ``rings`` regular rings
     of quads around it: the dual of a valence-``n`` vertex with ``rings + 1`` rings of quads."""
-    primal = build_topology(_disk(n, rings + 1, True, False))
+    primal = build_topology(ring_disk(n, rings + 1, True, False))
     offsets, _, ring_f = primal.rings
     inner = np.nonzero(~primal.boundary_vertex)[0]  # vertex 0 first: the n-gon is face 0
     polygons = [ring_f[offsets[v] : offsets[v + 1]] for v in inner]
@@ -80,7 +80,7 @@ def dual_matrix(scheme: str, n: int, options: dict, ring: int | None = None):
 
     last_error = None
     for steps in (1, 2):
-        for k in range(0, _MAX_RING + 1) if ring is None else (ring,):
+        for k in range(0, MAX_RING + 1) if ring is None else (ring,):
             faces = face_disk(n, 2 * k + 2 + 2 * steps)
             p = make_plan(faces, scheme, steps, **options)
             s = p.matrix().tocsr()
@@ -99,13 +99,13 @@ def dual_matrix(scheme: str, n: int, options: dict, ring: int | None = None):
                 last_error = why
                 continue
             return LocalMatrix(
-                matrix=sub, ring=k, steps=steps, layer=p_layer, faces=_local_faces(parent_topo, parent),
+                matrix=sub, ring=k, steps=steps, layer=p_layer, faces=faces_among(parent_topo, parent),
                 mesh_faces=faces, parent=parent, child=child, face_centred=True,
             )
         else:
             break
     what = f"the {ring}-ring is not an invariant neighbourhood" if ring is not None else (
-        f"no invariant neighbourhood up to the {_MAX_RING}-ring")
+        f"no invariant neighbourhood up to the {MAX_RING}-ring")
     raise OptionError(f"{scheme!r} around a {n}-gon: {what}" + (f" ({last_error})" if last_error else ""))
 
 

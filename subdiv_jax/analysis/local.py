@@ -1,7 +1,7 @@
 """Local subdivision matrices of a scheme: :func:`subdivision_matrix` and :func:`local_matrix`.
 
 The options are checked and the scheme sent to its neighbourhood: a vertex for the primal
-surface schemes (run on :func:`~subdiv_jax.analysis.neighbourhood._disk`), an ``n``-gon for the
+surface schemes (run on :func:`~subdiv_jax.analysis.neighbourhood.ring_disk`), an ``n``-gon for the
 dual ones (:mod:`subdiv_jax.analysis.dual`), the index order around the centre for curves.
 """
 
@@ -13,7 +13,7 @@ from ..errors import OptionError
 from ..schemes import SCHEMES
 from ..topology import build_topology
 from .dual import dual_matrix
-from .neighbourhood import _MAX_RING, LocalMatrix, _child_start, _disk, _local_faces, _walk, invariant_block
+from .neighbourhood import MAX_RING, LocalMatrix, child_start_vertex, faces_among, invariant_block, ring_disk, ring_walk
 
 #: Schemes without a kept central vertex: analysed around an n-gon (:mod:`subdiv_jax.analysis.dual`;
 #: the schemes' ``DUAL`` trait).
@@ -88,7 +88,7 @@ def local_matrix(scheme: str, valence: int | None = None, boundary: bool = False
             f"{scheme!r} is a dual scheme: its analysis is centred on an n-gon, and no boundary "
             "valence survives its steps (after two steps the boundary faces are alike at every valence)"
         )
-    quads = _quad_scheme(scheme)
+    quads = quad_scheme(scheme)
     interior = SCHEMES[scheme].REGULAR_VALENCE
     regular = interior // 2 + 1 if boundary else interior  # a regular boundary vertex: half a disk
     n = regular if valence is None else valence
@@ -116,7 +116,7 @@ def _regular_ring(scheme, quads, options) -> int:
     return _REGULAR_RING[key]
 
 
-def _quad_scheme(scheme: str) -> bool:
+def quad_scheme(scheme: str) -> bool:
     arity = SCHEMES[scheme].ARITY
     return arity is None or 4 in arity
 
@@ -130,9 +130,9 @@ def _surface_matrix(scheme, n, boundary, quads, options, ring=None) -> LocalMatr
 
     last_error = None
     for steps in (1, 2):
-        for k in range(1, _MAX_RING + 1) if ring is None else (ring,):
+        for k in range(1, MAX_RING + 1) if ring is None else (ring,):
             rings = 2 * k + 2 + 2 * steps
-            faces = _disk(n, rings, quads, boundary)
+            faces = ring_disk(n, rings, quads, boundary)
             p = make_plan(faces, scheme, steps, **options)
             s = p.matrix().tocsr()
             parent_topo = build_topology(faces)
@@ -143,16 +143,16 @@ def _surface_matrix(scheme, n, boundary, quads, options, ring=None) -> LocalMatr
                     f"{scheme!r} does not keep the centre vertex (its child has valence "
                     f"{int(child_topo.valence[0])}, not {n}): no vertex-centred analysis"
                 )
-            start = 0 if boundary else _child_start(child_topo, parent_topo, 0)
+            start = 0 if boundary else child_start_vertex(child_topo, parent_topo, 0)
             if start is None:
                 break  # the step turns the neighbourhood: analyse two steps together
-            parent, p_layer = _walk(parent_topo, 0, 0, k)
-            child, c_layer = _walk(child_topo, 0, start, k)
+            parent, p_layer = ring_walk(parent_topo, 0, 0, k)
+            child, c_layer = ring_walk(child_topo, 0, start, k)
             sub, why = invariant_block(s, k, (parent_topo, parent, p_layer), (child_topo, child, c_layer))
             if sub is None:
                 last_error = why
                 continue  # take a larger neighbourhood
-            local_faces = _local_faces(parent_topo, parent)
+            local_faces = faces_among(parent_topo, parent)
             return LocalMatrix(
                 matrix=sub, ring=k, steps=steps, layer=p_layer, faces=local_faces,
                 mesh_faces=faces, parent=parent, child=child,
@@ -160,7 +160,7 @@ def _surface_matrix(scheme, n, boundary, quads, options, ring=None) -> LocalMatr
         else:
             break
     what = f"the {ring}-ring is not an invariant neighbourhood" if ring is not None else (
-        f"no invariant neighbourhood up to the {_MAX_RING}-ring")
+        f"no invariant neighbourhood up to the {MAX_RING}-ring")
     raise OptionError(f"{scheme!r} at valence {n}: {what}" + (f" ({last_error})" if last_error else ""))
 
 

@@ -1,6 +1,6 @@
 """The canonical meshes and neighbourhoods of the analysis, and the local matrix found on them.
 
-A vertex with regular rings of triangles or quads around it (:func:`_disk`), the canonical
+A vertex with regular rings of triangles or quads around it (:func:`ring_disk`), the canonical
 breadth-first numbering of its face rings ``N_k`` (:func:`walk_from`), the match of a child
 neighbourhood to its parent, and the block of a refinement matrix between the two when ``N_k``
 is invariant (:func:`invariant_block`), kept with its neighbourhood in a :class:`LocalMatrix`.
@@ -16,7 +16,7 @@ from scipy.sparse.csgraph import shortest_path
 
 from ..mesh import Faces
 
-_MAX_RING = 4
+MAX_RING = 4
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class LocalMatrix:
     face_centred: bool = False
 
 
-def _disk(n: int, rings: int, quads: bool, boundary: bool) -> Faces:
+def ring_disk(n: int, rings: int, quads: bool, boundary: bool) -> Faces:
     """A vertex (0) with ``n`` edges and ``rings`` regular rings of triangles (valence 6) or quads
     (valence 4) around it; a half disk with ``n - 1`` sectors for a boundary centre."""
     sectors = n - 1 if boundary else n
@@ -87,7 +87,7 @@ def _disk(n: int, rings: int, quads: bool, boundary: bool) -> Faces:
     return Faces(corners=f.reshape(-1), offsets=np.arange(0, k * len(f) + 1, k), n_vertices=n_vertices)
 
 
-def _walk(topo, centre: int, start: int, depth: int) -> tuple[np.ndarray, np.ndarray]:
+def ring_walk(topo, centre: int, start: int, depth: int) -> tuple[np.ndarray, np.ndarray]:
     """Canonical numbering of the face rings ``N_0 .. N_depth`` around ``centre``: breadth first
     over faces, each vertex's faces counter-clockwise from the face it was found through, each
     face's corners in order after that vertex; the centre starts at its ring position ``start``.
@@ -97,7 +97,7 @@ def _walk(topo, centre: int, start: int, depth: int) -> tuple[np.ndarray, np.nda
 
 
 def walk_from(topo, seeds, face: int, depth: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_walk` from the layer-0 vertices ``seeds`` (in that order), all found through
+    """:func:`ring_walk` from the layer-0 vertices ``seeds`` (in that order), all found through
     ``face``: the centre, or the corners of a central face (:mod:`subdiv_jax.analysis.dual`)."""
     offsets, _, ring_f = topo.rings
     corners, foff = topo.faces.corners, topo.faces.offsets
@@ -123,7 +123,7 @@ def walk_from(topo, seeds, face: int, depth: int) -> tuple[np.ndarray, np.ndarra
     return np.array(order), np.array([layer[v] for v in order])
 
 
-def _child_start(child_topo, parent_topo, centre: int) -> int | None:
+def child_start_vertex(child_topo, parent_topo, centre: int) -> int | None:
     """Ring position (in the child) of the child neighbour of the centre that lies on the unique
     shortest child path to the parent's first neighbour; ``None`` when that path is not unique."""
     p_off, p_ring, _ = parent_topo.rings
@@ -168,15 +168,15 @@ def _same_structure(pt, pv, ct, cv) -> bool:
     return _edge_set(pt, pv) == _edge_set(ct, cv)
 
 
-def _local_faces(topo, vertices: np.ndarray) -> np.ndarray:
+def faces_among(topo, vertices: np.ndarray) -> np.ndarray:
     label = -np.ones(topo.n_vertices, dtype=np.int64)
     label[vertices] = np.arange(len(vertices))
-    f = _pad_first(topo.faces.as_array())  # mixed polygons: padded with their first corner
+    f = pad_first(topo.faces.as_array())  # mixed polygons: padded with their first corner
     f = label[f]
     return f[(f >= 0).all(axis=1)]
 
 
-def _pad_first(faces: np.ndarray) -> np.ndarray:
+def pad_first(faces: np.ndarray) -> np.ndarray:
     """``[F, k]`` faces with ``-1`` padding replaced by each face's first corner (a repeated
     corner adds nothing to a signed area or an outline)."""
     return np.where(faces < 0, faces[:, :1], faces)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic_output
-from .charmap import CharacteristicMap, _signed_areas
+from .charmap import CharacteristicMap, signed_areas
 from .spectrum import Analysis
 
 
@@ -66,7 +66,7 @@ def plot_characteristic_map(result: Analysis, path=None, *, ax=None, cmap: Chara
         ax.set_xlabel("refined index")
         ax.set_ylabel("eigenvector")
     else:
-        areas = _signed_areas(cm.points, cm.faces)
+        areas = signed_areas(cm.points, cm.faces)
         sign = np.sign(areas.sum()) or 1.0
         colours = np.where(areas * sign > 0, "0.85", "tab:red")
         ax.add_collection(PolyCollection(cm.points[cm.faces], facecolors=colours, edgecolors="0.3", linewidths=0.3))

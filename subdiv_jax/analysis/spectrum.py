@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .charmap import CharacteristicMap, _curve_map, _surface_map
-from .local import _quad_scheme, curve_schemes, local_matrix
+from .charmap import CharacteristicMap, curve_map, surface_map
+from .local import curve_schemes, local_matrix, quad_scheme
 from .neighbourhood import LocalMatrix
 
 _TOL = 1e-9
@@ -115,7 +115,7 @@ def analyse(scheme: str, valence: int | None = None, boundary: bool = False, *, 
     local = local_matrix(scheme, valence, boundary, ring=ring, **scheme_options)
     curve = scheme in curve_schemes()
     if valence is None and not curve:
-        quads = _quad_scheme(scheme)
+        quads = quad_scheme(scheme)
         valence = (3 if quads else 4) if boundary else (4 if quads else 6)
     s = local.matrix
     lam, right, left = _eigen(s)
@@ -136,7 +136,7 @@ def analyse(scheme: str, valence: int | None = None, boundary: bool = False, *, 
         reif = bool(bounded and unit_simple and pair)
         subdominant = (lam[1],) if size > 1 else ()
         if pair:
-            cmap = _curve_map(scheme, local, np.real(right[:, 1]), lam[1], boundary, map_levels, scheme_options)
+            cmap = curve_map(scheme, local, np.real(right[:, 1]), lam[1], boundary, map_levels, scheme_options)
     else:
         l1, l2 = (lam[1], lam[2]) if size > 2 else (0.0, 0.0)
         l3 = abs(lam[3]) if size > 3 else 0.0
@@ -148,7 +148,7 @@ def analyse(scheme: str, valence: int | None = None, boundary: bool = False, *, 
         reif = bool(bounded and unit_simple and pair)
         subdominant = (lam[1], lam[2]) if size > 2 else ()
         if real and independent:
-            cmap = _surface_map(scheme, local, space, (lam[1], lam[2]), boundary, map_levels, scheme_options)
+            cmap = surface_map(scheme, local, space, (lam[1], lam[2]), boundary, map_levels, scheme_options)
     smooth = bool(reif and cmap is not None and cmap.regular and cmap.injective)
     return Analysis(
         scheme=scheme, valence=None if curve else int(valence), boundary=bool(boundary),
@@ -196,11 +196,11 @@ def characteristic_map(analysis: Analysis, pair: tuple[int, int] | None = None, 
     subdominant ones), e.g. ``pair=(3, 4)`` for the next pair; see :class:`CharacteristicMap`."""
     if analysis.curve:
         i = 1 if pair is None else pair[0]
-        return _curve_map(analysis.scheme, analysis.local, np.real(analysis.eigenvectors[:, i]),
+        return curve_map(analysis.scheme, analysis.local, np.real(analysis.eigenvectors[:, i]),
                           analysis.eigenvalues[i], analysis.boundary, levels, analysis.options)
     i, j = (1, 2) if pair is None else pair
     vec = analysis.eigenvectors[:, [i, j]]
     if np.iscomplexobj(vec):
         vec = np.stack([np.real(vec[:, 0]), np.imag(vec[:, 0])], 1) if abs(np.imag(analysis.eigenvalues[i])) > _TOL else np.real(vec)
-    return _surface_map(analysis.scheme, analysis.local, vec, (analysis.eigenvalues[i], analysis.eigenvalues[j]),
+    return surface_map(analysis.scheme, analysis.local, vec, (analysis.eigenvalues[i], analysis.eigenvalues[j]),
                         analysis.boundary, levels, analysis.options)

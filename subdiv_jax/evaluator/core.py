@@ -16,14 +16,14 @@ from jaxtyping import Array, Float
 from .. import creases as crease_rules
 from ..errors import NonManifoldVertexWarning, OptionError, ParameterError, VertexCountError
 from ..mesh import as_faces, require_arity
-from ..patches import _csr, _Quads, _Source, _Triangles
+from ..patches import PatchSource, QuadPatches, TrianglePatches, coo_to_csr
 from ..ptex import SCHEMES as PATCH_SCHEMES
 from ..ptex import quad_ptex
 from ..schemes import SCHEMES, Scheme, named
 from ..stencil import frozen
 from ..topology import build_topology
 from . import host, queries
-from .device import EvalStencil, _bucket
+from .device import EvalStencil, query_bucket
 
 DEFAULT_MAX_DEPTH = 32  # adaptive refinement levels before the (bi)linear fallback
 
@@ -66,7 +66,7 @@ class Evaluator:
             self._rules = SCHEMES[scheme](**scheme_options)
         except TypeError as e:
             raise OptionError(f"scheme {scheme!r}: {e}") from None
-        self._patches = _Quads if quad_ptex(scheme) else _Triangles
+        self._patches = QuadPatches if quad_ptex(scheme) else TrianglePatches
         n_vertices = plan_options.pop("n_vertices", None)
         boundary = plan_options.pop("boundary", "edge_only")
         crease_method = plan_options.pop("crease_method", "uniform")
@@ -114,13 +114,13 @@ class Evaluator:
         cage_map = sp.identity(base.n_vertices, format="csr")
         for level in range(self.isolation_levels):
             step = self._rules.refine(topo, sharp, level)
-            m = _csr(step.rows, step.cols, step.weights, (step.faces.n_vertices, topo.n_vertices))
+            m = coo_to_csr(step.rows, step.cols, step.weights, (step.faces.n_vertices, topo.n_vertices))
             cage_map = (m @ cage_map).tocsr()
             child = step.child_topology()
             sharp = step.child_sharpness(child, sharp.method)
             topo = child
             self._level_faces.append(step.faces)
-        self._source = _Source(topo, sharp, cage_map)
+        self._source = PatchSource(topo, sharp, cage_map)
         all_faces = np.arange(topo.n_faces)
         self._kind, self._rot, self._valence, self._sides = self._patches.classify(self._source, all_faces)
         self._ev_key = (scheme, tuple(sorted((k, _frozen(v)) for k, v in scheme_options.items())))
@@ -218,7 +218,7 @@ class Evaluator:
         # Sizes padded to buckets (patches and queries to powers of two, support to multiples of
         # 8), so that calls with other queries of similar sizes reuse the compiled program.
         (p, s), m = index.shape, len(patch)
-        pb, sb, mb = _bucket(p), -(-s // 8) * 8, _bucket(m)
+        pb, sb, mb = query_bucket(p), -(-s // 8) * 8, query_bucket(m)
         index = np.pad(index, ((0, pb - p), (0, sb - s)))
         weight = np.pad(weight, ((0, pb - p), (0, 0), (0, sb - s)))
         patch = np.pad(patch, (0, mb - m))

@@ -62,7 +62,7 @@ def _padded(st: EvalStencil, uv: Array) -> Array:
     return jnp.pad(uv, ((0, st.patch.shape[0] - st.n_queries), (0, 0)))
 
 
-def _bucket(n: int) -> int:
+def query_bucket(n: int) -> int:
     return 1 << max(int(n) - 1, 0).bit_length()
 
 

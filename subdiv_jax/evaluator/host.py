@@ -11,7 +11,7 @@ import scipy.sparse as sp
 from .. import creases as crease_rules
 from .. import limit as limit_rules
 from ..mesh import Faces
-from ..patches import _aff, _apply_affine, _compose, _csr, _scale, _Source
+from ..patches import PatchSource, affine_rows, apply_affine, compose_affine, coo_to_csr, scale_affine
 from ..topology import build_topology
 from .queries import to_level
 from .stam import MAX_POWER, stam_tables
@@ -77,7 +77,7 @@ def local_rows(n_src: int, idx: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
     p, k, mm = w.shape
     rows = np.repeat(np.arange(p * k), mm)
     cols = np.repeat(idx[:, None, :], k, axis=1).reshape(-1)
-    return _csr(rows, cols, w.reshape(-1), (p * k, n_src))
+    return coo_to_csr(rows, cols, w.reshape(-1), (p * k, n_src))
 
 
 def _regular(ev, src, face, rot, val, sides, t, uv):
@@ -86,13 +86,13 @@ def _regular(ev, src, face, rot, val, sides, t, uv):
     first = np.zeros(len(uniq), dtype=np.int64)
     first[pid] = np.arange(len(face))
     idx, w = pt.regular_points(src, uniq, rot[first], sides[first])
-    aff = _compose(pt.ROT[rot], t)
+    aff = compose_affine(pt.ROT[rot], t)
     return local_rows(src.topo.n_vertices, idx, w), pid, aff
 
 
 def _extraordinary(ev, src, face, rot, val, sides, t, uv):
     pt = ev._patches
-    st = _apply_affine(_compose(pt.ROT[rot], t), uv)
+    st = apply_affine(compose_affine(pt.ROT[rot], t), uv)
     level = pt.ev_level(st)
     mant, expo = np.frexp(level)
     k = np.where(level > 0, np.maximum(-expo, 0), MAX_POWER + 1)
@@ -100,14 +100,14 @@ def _extraordinary(ev, src, face, rot, val, sides, t, uv):
     limit = k > MAX_POWER
     k = np.minimum(k, MAX_POWER)
     scale = np.ldexp(1.0, k)
-    local = _scale(_compose(pt.ROT[rot], t), scale)
-    sub = pt.child_index(_apply_affine(local, uv))
+    local = scale_affine(compose_affine(pt.ROT[rot], t), scale)
+    sub = pt.child_index(apply_affine(local, uv))
     if np.any((sub == 0) & ~limit):  # the scaled point has max(u, v) (u + v) >= 1/2
         raise AssertionError("a scaled query fell into the extraordinary sub-face")
     sub = np.where(limit, 0, sub)
-    aff = _compose(pt.CHILD[sub], local)
+    aff = compose_affine(pt.CHILD[sub], local)
     # The limit point: a constant patch, at a constant point (derivatives exactly zero).
-    aff[limit] = _aff([[0, 0, 0.25], [0, 0, 0.25]])
+    aff[limit] = affine_rows([[0, 0, 0.25], [0, 0, 0.25]])
     # Patches: (face, valence, k, sub); the limit point is sub 0.
     rows_all, pid_all = [], np.zeros(len(face), dtype=np.int64)
     n_done = 0
@@ -145,17 +145,17 @@ def fallback(ev, src, face, rot, val, sides, t, uv):
     rows = np.repeat(np.arange(len(uniq) * pt.n_ctrl), n_c)
     cols = (np.arange(len(uniq))[:, None, None] * n_c + np.arange(n_c)).repeat(pt.n_ctrl, axis=1).reshape(-1)
     vals = np.broadcast_to(cw, (len(uniq), pt.n_ctrl, n_c)).reshape(-1)
-    comb = _csr(rows, cols, vals, (len(uniq) * pt.n_ctrl, len(uniq) * n_c))
+    comb = coo_to_csr(rows, cols, vals, (len(uniq) * pt.n_ctrl, len(uniq) * n_c))
     return (comb @ lim).tocsr(), pid, t.copy()
 
 
-def _limit_rows(ev, src: _Source, verts: np.ndarray) -> sp.csr_matrix:
+def _limit_rows(ev, src: PatchSource, verts: np.ndarray) -> sp.csr_matrix:
     """Limit-position masks of ``verts`` at the source level: those of ``sj.plan(...,
     limit=True)`` (:func:`subdiv_jax.limit.limit_masks`; level 0, as in :func:`refine_around`)."""
     return limit_rules.limit_masks(ev._rules, src.topo, src.sharp, 0).position[verts]
 
 
-def refine_around(ev, src: _Source, face: np.ndarray, t: np.ndarray, uv: np.ndarray):
+def refine_around(ev, src: PatchSource, face: np.ndarray, t: np.ndarray, uv: np.ndarray):
     """Refine the two-rings of ``face`` one level (as one union mesh) and move every query to
     the child face that holds it. Returns the new source, the queries' faces and maps."""
     pt = ev._patches
@@ -189,15 +189,15 @@ def refine_around(ev, src: _Source, face: np.ndarray, t: np.ndarray, uv: np.ndar
     except TypeError:
         usharp = crease_rules.Sharpness(vertex=src.sharp.vertex[src_v], edge=edge_s)
     step = ev._rules.refine(ut, usharp, 0)
-    m = _csr(step.rows, step.cols, step.weights, (step.faces.n_vertices, ut.n_vertices))
+    m = coo_to_csr(step.rows, step.cols, step.weights, (step.faces.n_vertices, ut.n_vertices))
     child = step.child_topology()
     csharp = step.child_sharpness(child, method)
     cage_map = (m @ src.cage_map[src_v]).tocsr()
     # The union face of each query's root, then its child holding the query.
     root_pos = np.searchsorted(copy * np.int64(nf) + f, np.arange(len(roots)) * np.int64(nf) + roots)
     uface = root_pos[copy_of]
-    st = _apply_affine(t, uv)
+    st = apply_affine(t, uv)
     i = pt.child_index(st)
-    new_t = _compose(pt.CHILD[i], t)
+    new_t = compose_affine(pt.CHILD[i], t)
     new_face = pt.child_face(union, uface, i)
-    return _Source(child, csharp, cage_map), new_face, new_t
+    return PatchSource(child, csharp, cage_map), new_face, new_t

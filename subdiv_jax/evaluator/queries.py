@@ -9,7 +9,7 @@ import numpy as np
 from .. import creases as crease_rules
 from ..errors import OptionError, ParameterError
 from ..mesh import Faces
-from ..patches import _apply_affine, _compose
+from ..patches import apply_affine, compose_affine
 from ..ptex import quad_ptex
 from ..topology import build_topology
 
@@ -63,9 +63,9 @@ def to_level(ev, fid: np.ndarray, uv: np.ndarray):
         t = pt.CHILD[i].copy()
         cur = 4 * face + i
     for level in range(1, ev.isolation_levels):
-        st = _apply_affine(t, uv)
+        st = apply_affine(t, uv)
         i = pt.child_index(st)
-        t = _compose(pt.CHILD[i], t)
+        t = compose_affine(pt.CHILD[i], t)
         cur = pt.child_face(ev._level_faces[level], cur, i)
     return cur, t
 
@@ -93,17 +93,17 @@ def level_parameters(ev, levels: int) -> tuple[np.ndarray, np.ndarray]:
     t = np.broadcast_to(pt.ROT[0], (m, 2, 3)).copy()
     for _ in range(levels - 1):
         i = q % 4
-        t = _compose(inv_child[i], t)
+        t = compose_affine(inv_child[i], t)
         q = q // 4
     if quad_ptex(ev.scheme):
         f = base.face_of_corner[q]
         i = q - base.offsets[f]
         quad = base.sizes[f] == 4
-        t[quad] = _compose(inv_child[i[quad]], t[quad])
+        t[quad] = compose_affine(inv_child[i[quad]], t[quad])
         fid = ev.ptex_offsets[f] + np.where(quad, 0, i)
     else:
         i = q % 4
-        t = _compose(inv_child[i], t)
+        t = compose_affine(inv_child[i], t)
         fid = ev.ptex_offsets[q // 4]
     n_c = len(pt.ROT)
     local = _corner_uv(pt, np.arange(n_c))  # [n_c, 2]

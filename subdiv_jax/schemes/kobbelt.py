@@ -73,7 +73,7 @@ from ..errors import OptionError
 from ..mesh import Faces
 from ..topology import Topology
 from .base import LevelRules, Scheme
-from .sqrt3 import _child_edges, sharp_features, sharp_neighbours
+from .sqrt3 import child_edge_ids, sharp_features, sharp_neighbours
 
 ARITY = (4,)
 
@@ -153,7 +153,7 @@ class Kobbelt(Scheme):
             cols=np.concatenate([np.arange(n_v), edge_rows.col, face_rows.col]),
             weights=np.concatenate([np.ones(n_v), edge_rows.data, face_rows.data]),
             child_vertex_sharpness=np.concatenate([sharp.vertex, np.zeros(n_e + n_f)]),
-            child_edge_sharpness=lambda child: _child_edges(child, halves),
+            child_edge_sharpness=lambda child: child_edge_ids(child, halves),
         )
 
 

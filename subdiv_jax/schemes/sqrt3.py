@@ -243,7 +243,7 @@ class Sqrt3(Scheme):
             cols=cols[keep],
             weights=weights[keep],
             child_vertex_sharpness=np.concatenate([sharp.vertex, np.zeros(n_child - n_v)]),
-            child_edge_sharpness=lambda child: _child_edges(child, sharp_pairs),
+            child_edge_sharpness=lambda child: child_edge_ids(child, sharp_pairs),
         )
 
     @staticmethod
@@ -273,7 +273,7 @@ class Sqrt3(Scheme):
         return Faces(corners=tri.reshape(-1), offsets=np.arange(0, 3 * n_h + 1, 3), n_vertices=n_child)
 
 
-def _child_edges(child: Topology, pairs: np.ndarray) -> np.ndarray:
+def child_edge_ids(child: Topology, pairs: np.ndarray) -> np.ndarray:
     """Child edge sharpness: infinite on the given vertex pairs, 0 elsewhere."""
     out = np.zeros(child.n_edges)
     if len(pairs):
