@@ -182,10 +182,11 @@ class Plan(eqx.Module):
         if not jnp.issubdtype(cage.dtype, jnp.floating):
             cage = cage.astype(jnp.result_type(float))
         if cage.ndim < 2 or cage.shape[-2] != self.n_in:
-            raise VertexCountError(
-                f"this plan takes cages of shape [..., {self.n_in}, C] (its mesh has {self.n_in} "
-                f"vertices), got shape {tuple(cage.shape)}"
-            )
+            own = self.counts[..., 0, 0]
+            own = None if isinstance(own, jax.core.Tracer) else np.asarray(own).reshape(-1).tolist()
+            own = own[0] if own and len(set(own)) == 1 else None  # a mesh's (or every stacked mesh's) own count
+            mesh = f"its mesh's {own} vertices zero-padded to {self.n_in}" if own and own != self.n_in else f"its mesh has {self.n_in} vertices"
+            raise VertexCountError(f"this plan takes cages of shape [..., {self.n_in}, C] ({mesh}), got shape {tuple(cage.shape)}")
         if cage.dtype.itemsize > np.dtype(self._dtype()).itemsize:
             warnings.warn(
                 PrecisionWarning(

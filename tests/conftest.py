@@ -79,6 +79,53 @@ def bumpy_quad_grid(n: int, seed: int = 0):
     return v, f, i
 
 
+def quad_grid(n: int = 5, m: int | None = None, height: str = "flat", seed: int = 0):
+    """An open grid of ``n x m`` vertices (``m = n`` unless given) in the unit square, vertex
+    ``(i, j)`` at index ``j n + i``, quads ``(i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)``;
+    heights ``"flat"``, ``"sine"`` (``0.1 sin 3x cos 2y``) or ``"sine_noise"`` (plus normal noise
+    of 0.02, ``seed``). Returns ``(vertices [n m, 3], faces [(n - 1)(m - 1), 4])``."""
+    m = m or n
+    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, m), indexing="xy")
+    z = np.zeros_like(xs)
+    if height in ("sine", "sine_noise"):
+        z = 0.1 * np.sin(3 * xs) * np.cos(2 * ys)
+    if height == "sine_noise":
+        z = z + 0.02 * np.random.default_rng(seed).standard_normal(xs.shape)
+    v = np.stack([xs, ys, z], -1).reshape(-1, 3)
+    i = np.arange(n * m).reshape(m, n)
+    f = np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
+    return v, f
+
+
+def prism(n: int, seed: int = 0):
+    """A closed ``n``-gon prism, vertices jittered by 0.05 (``seed``): faces the bottom cap, the
+    top cap, then ``n`` quads (outward)."""
+    t = 2 * np.pi * np.arange(n) / n
+    ring = np.stack([np.cos(t), np.sin(t), np.zeros(n)], 1)
+    v = np.concatenate([ring, ring + [0, 0, 1]]) + 0.05 * np.random.default_rng(seed).standard_normal((2 * n, 3))
+    f = [list(range(n))[::-1], list(range(n, 2 * n))]
+    f += [[i, (i + 1) % n, n + (i + 1) % n, n + i] for i in range(n)]
+    return v, f
+
+
+def mixed_polygons():
+    """A closed mesh of triangles, quads and pentagons: :func:`prism` ``(5, seed=3)`` with one
+    side quad split into two triangles."""
+    v, f = prism(5, seed=3)
+    a, b, c, d = f.pop(2)
+    return v, f + [[a, b, c], [a, c, d]]
+
+
+def signed_volume(v, faces) -> float:
+    """The signed volume enclosed by polygons ``faces`` (``-1`` padding ignored) of ``v``."""
+    vol = 0.0
+    for poly in faces:
+        p = v[[i for i in poly if i >= 0]]
+        for i in range(1, len(p) - 1):
+            vol += np.dot(p[0], np.cross(p[i], p[i + 1])) / 6
+    return vol
+
+
 def grid(n: int = 5, bumpy: bool = False, seed: int = 0):
     """An ``n x n`` vertex grid of triangles in the unit square (open, with boundary)."""
     xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="xy")

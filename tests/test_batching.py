@@ -41,6 +41,8 @@ def test_bucketed_plan_equals_the_plan_with_zero_padding(scheme):
     assert not out[p.n_out:].any()  # rows past the mesh's own are exactly zero
     np.testing.assert_array_equal(b.faces, p.faces)  # the mesh's own faces outside jit
     assert (b.matrix()[: p.n_out, : p.n_in] != p.matrix()).nnz == 0
+    with pytest.raises(sj.errors.VertexCountError, match=rf"its mesh's {p.n_in} vertices zero-padded to {b.n_in}"):
+        b(m.vertices)  # the unpadded cage: the message says both counts
 
 
 def test_similar_meshes_share_one_compiled_step():

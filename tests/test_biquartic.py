@@ -13,7 +13,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import CUBE_F, CUBE_V, ZOO, grid, perturbed, row
+from conftest import CUBE_F, CUBE_V, ZOO, grid, mixed_polygons, perturbed, quad_grid, row, signed_volume
 from jax.test_util import check_grads
 
 import subdiv_jax as sj
@@ -21,33 +21,6 @@ from subdiv_jax.errors import OptionError
 
 BQ = "biquartic"
 W1 = {-1: 1 / 16, 0: 10 / 16, 1: 5 / 16}  # (1, 10, 5)/16, the 5 towards the corner's face
-
-
-def quad_grid(n=5):
-    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    v = np.stack([xs, ys, 0.1 * np.sin(3 * xs) * np.cos(2 * ys)], -1).reshape(-1, 3)
-    i = np.arange(n * n).reshape(n, n)
-    return v, np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
-
-
-def mixed():
-    """A closed pentagonal prism with one side quad split into two triangles."""
-    n = 5
-    t = 2 * np.pi * np.arange(n) / n
-    ring = np.stack([np.cos(t), np.sin(t), np.zeros(n)], 1)
-    v = np.concatenate([ring, ring + [0, 0, 1]]) + 0.05 * np.random.default_rng(3).standard_normal((2 * n, 3))
-    f = [list(range(n))[::-1], list(range(n, 2 * n))] + [[i, (i + 1) % n, n + (i + 1) % n, n + i] for i in range(n)]
-    a, b, c, d = f.pop(2)
-    return v, f + [[a, b, c], [a, c, d]]
-
-
-def signed_volume(v, faces):
-    vol = 0.0
-    for poly in faces:
-        p = v[[i for i in poly if i >= 0]]
-        for i in range(1, len(p) - 1):
-            vol += np.dot(p[0], np.cross(p[i], p[i + 1])) / 6
-    return vol
 
 
 # ---------------------------------------------------------------- a plain reference (closed meshes)
@@ -104,7 +77,7 @@ def test_matches_the_plain_construction(mesh):
     if mesh == "cube":
         v, f = CUBE_V + 0.05 * np.random.default_rng(0).standard_normal((8, 3)), CUBE_F
     else:
-        v, f = mixed() if mesh == "mixed" else perturbed(mesh)
+        v, f = mixed_polygons() if mesh == "mixed" else perturbed(mesh)
     f = [list(map(int, q)) for q in f]
     p = sj.plan(f, BQ, 1)
     out = np.asarray(p(v))
@@ -123,7 +96,7 @@ def test_matches_the_plain_construction(mesh):
 
 def test_regular_mask_is_degree_four_b_spline():
     n = 7
-    v, f = quad_grid(n)
+    v, f = quad_grid(n, height="sine")
     topo = sj.build_topology(sj.as_faces(f))
     m = sj.plan(f, BQ, 1).matrix()
     grid_of = {int(k): (k // n, k % n) for k in range(n * n)}
@@ -164,7 +137,7 @@ def test_affine_invariance(name):
 
 @pytest.mark.parametrize("mesh", ["cube", "tetrahedron", "valence_3_and_8", "mixed"])
 def test_counts_valence_and_orientation_closed(mesh):
-    v, f = mixed() if mesh == "mixed" else (CUBE_V, CUBE_F) if mesh == "cube" else ZOO[mesh]()
+    v, f = mixed_polygons() if mesh == "mixed" else (CUBE_V, CUBE_F) if mesh == "cube" else ZOO[mesh]()
     p = sj.plan(f, BQ, 2)
     topo = sj.build_topology(sj.as_faces(f))
     for level in (1, 2):
@@ -195,7 +168,7 @@ def _boundary_loop(topo):
 
 
 def test_boundary_curve_is_a_quartic_b_spline():
-    v, f = quad_grid(4)
+    v, f = quad_grid(4, height="sine")
     topo = sj.build_topology(sj.as_faces(f))
     loop = _boundary_loop(topo)
     p = sj.plan(f, BQ, 1)
@@ -217,7 +190,7 @@ def test_boundary_curve_is_a_quartic_b_spline():
 
 
 def test_corners_are_kept_with_edge_and_corner():
-    v, f = quad_grid(4)
+    v, f = quad_grid(4, height="sine")
     p = sj.plan(f, BQ, 2, boundary="edge_and_corner")
     out = np.asarray(p(v))
     for c in (0, 3, 12, 15):
@@ -231,7 +204,7 @@ def test_corners_are_kept_with_edge_and_corner():
 def test_open_meshes_keep_their_boundary(boundary):
     xs, ys = np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 1, 5))
     v = np.stack([xs, ys, 0 * xs], -1).reshape(-1, 3)
-    for f in (quad_grid(5)[1], grid(5)[1]):
+    for f in (quad_grid(5, height="sine")[1], grid(5)[1]):
         p = sj.plan(f, BQ, 2, boundary=boundary)
         out = np.asarray(p(v))
         np.testing.assert_allclose(out.min(0), [0, 0, 0], atol=1e-14)

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import CUBE_F, CUBE_V, grid, load_scan, perturbed, row
+from conftest import CUBE_F, CUBE_V, grid, load_scan, perturbed, quad_grid, row
 from jax.test_util import check_grads
 from opensubdiv_refs import load, match, ref_faces, ref_files
 
@@ -24,15 +24,6 @@ CATMARK_REFS = ref_files("catmark")
 
 def _diag(v):
     return float(np.linalg.norm(np.ptp(np.asarray(v), axis=0)))
-
-
-def quad_grid(n=5, bumpy=False):
-    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    z = 0.1 * np.sin(3 * xs) * np.cos(2 * ys) if bumpy else np.zeros_like(xs)
-    v = np.stack([xs, ys, z], -1).reshape(-1, 3)
-    i = np.arange(n * n).reshape(n, n)
-    f = np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
-    return v, f
 
 
 @pytest.mark.parametrize("path", CATMARK_REFS, ids=lambda p: p.stem)
@@ -102,7 +93,7 @@ def test_all_quads_after_one_level_and_counts():
 
 @pytest.mark.parametrize("boundary", ["edge_only", "edge_and_corner"])
 def test_open_grid_boundary_rules(boundary):
-    v, f = quad_grid(4, bumpy=True)
+    v, f = quad_grid(4, height="sine")
     topo = sj.build_topology(sj.as_faces(f))
     m = sj.plan(f, CC, 1, boundary=boundary).matrix()
     for vert in np.nonzero(topo.boundary_vertex)[0]:

@@ -10,23 +10,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import CUBE_F, CUBE_V, bumpy_quad_grid, perturbed
+from conftest import CUBE_F, CUBE_V, bumpy_quad_grid, mixed_polygons, perturbed
 
 import subdiv_jax as sj
 from subdiv_jax.errors import OptionError
 from subdiv_jax.schemes import SCHEMES
 
 LEVELS = 2
-
-
-def _prism():
-    """A closed pentagonal prism with one side quad split in two: pentagons, quads, triangles."""
-    t = 2 * np.pi * np.arange(5) / 5
-    ring = np.stack([np.cos(t), np.sin(t), np.zeros(5)], 1)
-    v = np.concatenate([ring, ring + [0.1, 0.0, 1.3]])
-    faces = [[4, 3, 2, 1, 0], [5, 6, 7, 8, 9]] + [[i, (i + 1) % 5, 5 + (i + 1) % 5, 5 + i] for i in range(1, 5)]
-    faces += [[0, 1, 6], [0, 6, 5]]
-    return v, faces
 
 
 def _creased(v, f, sharpness):
@@ -44,7 +34,7 @@ MESHES = {
     "cube_quads": lambda: (CUBE_V + 0.03 * np.random.default_rng(2).standard_normal(CUBE_V.shape), CUBE_F, {}),
     "open_quads": lambda: (*bumpy_quad_grid(5)[:2], {}),
     "creased_quads": lambda: _creased(CUBE_V, CUBE_F, 2.5),
-    "mixed_polygons": lambda: (*_prism(), {}),
+    "mixed_polygons": lambda: (*mixed_polygons(), {}),
 }
 
 

@@ -4,19 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import grid
+from conftest import grid, quad_grid
 
 import subdiv_jax as sj
 from subdiv_jax import creases
 from subdiv_jax.schemes.catmull_clark import child_faces
-
-
-def quad_grid(n=5):
-    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    v = np.stack([xs, ys, np.zeros_like(xs)], -1).reshape(-1, 3)
-    i = np.arange(n * n).reshape(n, n)
-    f = np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
-    return v, f
 
 
 def child_sharpness_of(f, tags, values, method):

@@ -17,7 +17,7 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import CLOSED, CUBE_F, CUBE_V, ZOO, bowtie, grid, perturbed, row
+from conftest import CLOSED, CUBE_F, CUBE_V, ZOO, bowtie, grid, mixed_polygons, perturbed, prism, quad_grid, row, signed_volume
 from jax.test_util import check_grads
 
 import subdiv_jax as sj
@@ -30,40 +30,6 @@ def alpha(n):
     """Doo and Sabin's weights of an n-gon: alpha_0 = 1/4 + 5/(4n), alpha_k = (3 + 2cos(2pi k/n))/(4n)."""
     k = np.arange(n)
     return np.where(k == 0, 0.25 + 1.25 / n, (3 + 2 * np.cos(2 * np.pi * k / n)) / (4 * n))
-
-
-def prism(n, seed=0):
-    """A closed n-gon prism: caps 0 (bottom) and 1 (top), then n quads."""
-    t = 2 * np.pi * np.arange(n) / n
-    ring = np.stack([np.cos(t), np.sin(t), np.zeros(n)], 1)
-    v = np.concatenate([ring, ring + [0, 0, 1]]) + 0.05 * np.random.default_rng(seed).standard_normal((2 * n, 3))
-    f = [list(range(n))[::-1], list(range(n, 2 * n))]
-    f += [[i, (i + 1) % n, n + (i + 1) % n, n + i] for i in range(n)]
-    return v, f
-
-
-def quad_grid(n=5):
-    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    v = np.stack([xs, ys, 0.1 * np.sin(3 * xs) * np.cos(2 * ys)], -1).reshape(-1, 3)
-    i = np.arange(n * n).reshape(n, n)
-    return v, np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
-
-
-def mixed():
-    """A closed mesh of triangles, quads and pentagons: a pentagonal prism with one quad split."""
-    v, f = prism(5, seed=3)
-    a, b, c, d = f.pop(2)
-    f += [[a, b, c], [a, c, d]]
-    return v, f
-
-
-def signed_volume(v, faces):
-    vol = 0.0
-    for poly in faces:
-        p = v[[i for i in poly if i >= 0]]
-        for i in range(1, len(p) - 1):
-            vol += np.dot(p[0], np.cross(p[i], p[i + 1])) / 6
-    return vol
 
 
 # ---------------------------------------------------------------- exact weights
@@ -109,7 +75,7 @@ def test_affine_invariance(name):
 
 @pytest.mark.parametrize("mesh", ["cube", "tetrahedron", "icosahedron", "valence_3_and_8", "mixed"])
 def test_counts_valence_and_orientation_closed(mesh):
-    v, f = mixed() if mesh == "mixed" else (CUBE_V, CUBE_F) if mesh == "cube" else ZOO[mesh]()
+    v, f = mixed_polygons() if mesh == "mixed" else (CUBE_V, CUBE_F) if mesh == "cube" else ZOO[mesh]()
     p = sj.plan(f, DS, 2)
     topo = sj.build_topology(sj.as_faces(f))
     for level in (1, 2):
@@ -125,7 +91,7 @@ def test_counts_valence_and_orientation_closed(mesh):
 
 
 def test_mixed_polygons_are_padded_and_feed_back():
-    v, f = mixed()
+    v, f = mixed_polygons()
     p = sj.plan(f, DS, 1)
     faces = p.faces
     assert faces.shape[1] == 5 and np.any(faces == -1)
@@ -161,7 +127,7 @@ def test_face_structure():
 
 @pytest.mark.parametrize("boundary", ["edge_only", "edge_and_corner"])
 def test_boundary_points_are_chaikin_points(boundary):
-    v, f = quad_grid(4)
+    v, f = quad_grid(4, height="sine")
     topo = sj.build_topology(sj.as_faces(f))
     p = sj.plan(f, DS, 1, boundary=boundary)
     m = p.matrix()
@@ -197,7 +163,7 @@ def _chaikin_padded(x, levels):
 
 def test_regular_grid_is_biquadratic_spline_with_doubled_boundary():
     n = 5
-    v, f = quad_grid(n)
+    v, f = quad_grid(n, height="sine")
     v = v + 0.01 * np.random.default_rng(2).standard_normal(v.shape)
     for levels in (1, 2):
         out = np.asarray(sj.plan(f, DS, levels, boundary="edge_and_corner")(v))
@@ -212,7 +178,7 @@ def test_open_meshes_keep_their_boundary(boundary):
     # A flat square: the boundary stays on the square (CGAL's rule would shrink it every level).
     xs, ys = np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 1, 5))
     v = np.stack([xs, ys, 0 * xs], -1).reshape(-1, 3)
-    for f in (quad_grid(5)[1], grid(5)[1]):
+    for f in (quad_grid(5, height="sine")[1], grid(5)[1]):
         p = sj.plan(f, DS, 3, boundary=boundary)
         out = np.asarray(p(v))
         np.testing.assert_allclose(out.min(0), [0, 0, 0], atol=1e-14)

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import quad_grid
 from jax.test_util import check_grads
 
 import subdiv_jax as sj
@@ -23,19 +24,6 @@ W = 1 / 16
 
 
 # ---------------------------------------------------------------- meshes
-
-
-def quad_grid(n=5, m=None, bumpy=False, seed=0):
-    """``n x m`` vertices in the unit square, vertex ``(i, j)`` at index ``j n + i``."""
-    m = m or n
-    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, m), indexing="xy")
-    z = np.zeros_like(xs)
-    if bumpy:
-        z = 0.1 * np.sin(3 * xs) * np.cos(2 * ys) + 0.02 * np.random.default_rng(seed).standard_normal(xs.shape)
-    v = np.stack([xs, ys, z], -1).reshape(-1, 3)
-    i = np.arange(n * m).reshape(m, n)
-    f = np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
-    return v, f
 
 
 def quad_cube():
@@ -74,7 +62,7 @@ class Disk:
 
 ZOO = {
     "cube": quad_cube(),
-    "grid": quad_grid(5, 4, bumpy=True),
+    "grid": quad_grid(5, 4, height="sine_noise"),
     "disk3": (Disk(3, 2).vertices, Disk(3, 2).faces),
     "disk5": (Disk(5).vertices, Disk(5).faces),
 }

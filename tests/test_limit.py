@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import CUBE_F, CUBE_V, ZOO, grid, perturbed
+from conftest import CUBE_F, CUBE_V, ZOO, grid, perturbed, quad_grid
 from jax.test_util import check_grads
 from opensubdiv_refs import load, match, ref_faces, ref_files
 
@@ -31,14 +31,6 @@ REFS = [p for p in ref_files("loop") + ref_files("catmark")
 
 def _diag(v):
     return float(np.linalg.norm(np.ptp(np.asarray(v), axis=0)))
-
-
-def quad_grid(n=5, bumpy=True):
-    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    z = 0.1 * np.sin(3 * xs) * np.cos(2 * ys) if bumpy else np.zeros_like(xs)
-    v = np.stack([xs, ys, z], -1).reshape(-1, 3)
-    i = np.arange(n * n).reshape(n, n)
-    return v, np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
 
 
 def cube(seed=0):
@@ -142,8 +134,8 @@ LEVEL_MESHES = {
     "bumpy_grid_corners": (lambda: ZOO["bumpy_grid"](), "loop", {"boundary": "edge_and_corner"}),
     "icosahedron_crease": (lambda: perturbed("icosahedron"), "loop", {"creases": [[0, 11], [11, 5], [5, 0]]}),
     "cube": (cube, CC, {}),
-    "quad_grid": (quad_grid, CC, {}),
-    "quad_grid_corners": (quad_grid, CC, {"boundary": "edge_and_corner"}),
+    "quad_grid": (lambda: quad_grid(height="sine"), CC, {}),
+    "quad_grid_corners": (lambda: quad_grid(height="sine"), CC, {"boundary": "edge_and_corner"}),
     # A closed crease loop (no darts: a dart takes the smooth masks, as in OpenSubdiv, which are
     # not exact there because its crease edge is split at the midpoint) and a corner.
     "cube_crease_corner": (cube, CC, {"creases": [[0, 1], [1, 3], [3, 2], [2, 0]], "corners": [6]}),
@@ -266,7 +258,7 @@ def test_catmull_clark_smooth_masks():
     np.testing.assert_allclose(t2[0, nbr], 4 * np.cos((i - 1) * t), atol=1e-14)
     np.testing.assert_allclose(t2[0, diag], (np.cos((i - 1) * t) + np.cos(i * t)) / (4 * lam - 1), atol=1e-14)
     # Valence 4: OpenSubdiv's table.
-    gv, gf = quad_grid()
+    gv, gf = quad_grid(height="sine")
     gf = gf.tolist()
     pos, t1, t2 = tangent_matrices(gf, CC)
     nbr, fr, _ = ring(gf, 12)
@@ -283,7 +275,7 @@ def test_catmull_clark_boundary_masks():
     """Regular boundary (``m = 1``): ``t2 = -4/6 v - 1/6 (e_a + e_b) + 4/6 e_1 + 1/6 (d_0 + d_1)``;
     ``m = 2`` (Biermann et al.): ``k = 3``, ``theta = pi/3``; single face: ``-6 v + 3 (e_a + e_b)``;
     ``t1 = (e_a - e_b)/2``; corners ``e_0 - v``, ``e_1 - v``."""
-    v, f = quad_grid()
+    v, f = quad_grid(height="sine")
     f = f.tolist()
     pos, t1, t2 = tangent_matrices(f, CC)
     nbr, fr, _ = ring(f, 2)  # the middle of the bottom edge: two faces, m = 1
@@ -354,7 +346,7 @@ NORMAL_MESHES = {
     "valence_3_and_8": (lambda: perturbed("valence_3_and_8"), "loop", {}),
     "bumpy_grid": (lambda: grid(5, bumpy=True), "loop", {}),
     "cube": (cube, CC, {}),
-    "quad_grid_corners": (lambda: quad_grid(4), CC, {"boundary": "edge_and_corner"}),
+    "quad_grid_corners": (lambda: quad_grid(4, height="sine"), CC, {"boundary": "edge_and_corner"}),
     "mixed_polygons_cc": (mixed_polygons, CC, {}),
 }
 

@@ -12,38 +12,13 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import CUBE_F, CUBE_V, ZOO, grid, perturbed, row
+from conftest import CUBE_F, CUBE_V, ZOO, grid, perturbed, prism, quad_grid, row, signed_volume
 from jax.test_util import check_grads
 
 import subdiv_jax as sj
 from subdiv_jax.errors import OptionError
 
 ME = "midedge"
-
-
-def quad_grid(n=5):
-    xs, ys = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    v = np.stack([xs, ys, 0.1 * np.sin(3 * xs) * np.cos(2 * ys)], -1).reshape(-1, 3)
-    i = np.arange(n * n).reshape(n, n)
-    return v, np.stack([i[:-1, :-1], i[:-1, 1:], i[1:, 1:], i[1:, :-1]], -1).reshape(-1, 4)
-
-
-def prism(n, seed=0):
-    t = 2 * np.pi * np.arange(n) / n
-    ring = np.stack([np.cos(t), np.sin(t), np.zeros(n)], 1)
-    v = np.concatenate([ring, ring + [0, 0, 1]]) + 0.05 * np.random.default_rng(seed).standard_normal((2 * n, 3))
-    f = [list(range(n))[::-1], list(range(n, 2 * n))]
-    f += [[i, (i + 1) % n, n + (i + 1) % n, n + i] for i in range(n)]
-    return v, f
-
-
-def signed_volume(v, faces):
-    vol = 0.0
-    for poly in faces:
-        p = v[[i for i in poly if i >= 0]]
-        for i in range(1, len(p) - 1):
-            vol += np.dot(p[0], np.cross(p[i], p[i + 1])) / 6
-    return vol
 
 
 # ---------------------------------------------------------------- exact weights
@@ -73,7 +48,7 @@ def test_ngon_neighbourhood_uses_plain_midpoints(n):
 def test_two_steps_give_the_four_direction_box_spline():
     # Regular quad grid: every level-2 point away from the boundary is 1/2 v + 1/4 (u + w), with
     # u, v, w consecutive corners of one face.
-    v, f = quad_grid(6)
+    v, f = quad_grid(6, height="sine")
     topo = sj.build_topology(sj.as_faces(f))
     m = sj.plan(f, ME, 2).matrix()
     interior = ~topo.boundary_vertex
@@ -138,7 +113,7 @@ def test_face_structure():
 
 @pytest.mark.parametrize("boundary", ["edge_only", "edge_and_corner"])
 def test_boundary_rule(boundary):
-    v, f = quad_grid(4)
+    v, f = quad_grid(4, height="sine")
     topo = sj.build_topology(sj.as_faces(f))
     p = sj.plan(f, ME, 1, boundary=boundary)
     m = p.matrix()
@@ -188,7 +163,7 @@ def test_boundary_curve_is_a_cubic_b_spline():
 def test_open_meshes_keep_their_boundary(boundary):
     xs, ys = np.meshgrid(np.linspace(0, 1, 5), np.linspace(0, 1, 5))
     v = np.stack([xs, ys, 0 * xs], -1).reshape(-1, 3)
-    for f in (quad_grid(5)[1], grid(5)[1]):
+    for f in (quad_grid(5, height="sine")[1], grid(5)[1]):
         p = sj.plan(f, ME, 4, boundary=boundary)
         out = np.asarray(p(v))
         np.testing.assert_allclose(out.min(0), [0, 0, 0], atol=1e-14)
