@@ -16,17 +16,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
-MESHES = {
-    "bunny": SHARED / "data" / "bunny" / "bunny_scan_50k.ply",
-    "spot": SHARED / "data" / "spot" / "spot_triangulated.obj",
-    "demosthenes": SHARED / "data" / "demosthenes" / "demosthenes_lowres.obj",
-}
+from bench_fit import MESHES, ROOT, SHARED  # the same scans, found the same way
 
 
 def main(argv=None) -> int:
