@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import CUBE_F, CUBE_V, bumpy_quad_grid, grid, valence_3_and_8
+from conftest import CUBE_F, CUBE_V, bumpy_quad_grid, grid, padded_queries, valence_3_and_8
 from jax.test_util import check_grads
 from opensubdiv_refs import load, ref_faces, ref_files
 from scipy.spatial import cKDTree
@@ -45,6 +45,23 @@ def _limit_matrix(faces, scheme, levels, **options):
 
 
 REFS = [(CC, p) for p in ref_files("catmark")] + [("loop", p) for p in ref_files("loop")]
+
+# The evaluator's programs are compiled per patch table, query count and order: evaluations
+# whose count is not the point are padded to one count (conftest's padded_queries), so that the
+# tests of a mesh (the cube, the mixed mesh, the fallback meshes) share them.
+PADDED = (2048,)
+
+
+def _at(ev, cage, fid, uv):
+    """``ev(cage, fid, uv)`` through ``padded_queries``, as a numpy array."""
+    m, fid, uv = padded_queries(np.asarray(fid), np.asarray(uv, dtype=np.float64), PADDED)
+    return np.asarray(ev(cage, fid, uv))[:m]
+
+
+def _derivatives_at(ev, cage, fid, uv):
+    """``ev.derivatives(cage, fid, uv)`` through ``padded_queries``, as numpy arrays."""
+    m, fid, uv = padded_queries(np.asarray(fid), np.asarray(uv, dtype=np.float64), PADDED)
+    return tuple(np.asarray(x)[:m] for x in ev.derivatives(cage, fid, uv))
 
 
 # --- exactness ---------------------------------------------------------------------------------
@@ -105,7 +122,7 @@ def test_extraordinary_patches_are_exact_at_level_5_vertices(mesh):
     ev = evaluator(f, CC)
     fid, uv = ev.level_parameters(5)
     pick = np.random.default_rng(0).choice(len(fid), 1500, replace=False)
-    got = np.asarray(ev(v, fid[pick], uv[pick]))
+    got = _at(ev, v, fid[pick], uv[pick])
     np.testing.assert_allclose(got, lim[pick] @ v, atol=1e-13 * _diag(v))
 
 
@@ -156,10 +173,10 @@ def test_extraordinary_vertex_is_its_limit_point_and_the_surface_converges_to_it
     ev = evaluator(CUBE_F, CC)
     corner = CUBE_V[0]
     # Cube corner: valence 3, limit 3/8 v + 1/6 sum(edges) + 1/24 sum(diagonals) = 1/2 v.
-    p0 = np.asarray(ev(CUBE_V, [0], [[0.0, 0.0]]))[0]
+    p0 = _at(ev, CUBE_V, [0], [[0.0, 0.0]])[0]
     np.testing.assert_allclose(p0, 0.5 * corner, atol=1e-15)
     r = 2.0 ** -np.arange(1, 40, 3)
-    p = np.asarray(ev(CUBE_V, np.zeros(len(r), int), np.stack([r, 0.5 * r], 1)))
+    p = _at(ev, CUBE_V, np.zeros(len(r), int), np.stack([r, 0.5 * r], 1))
     d = np.linalg.norm(p - p0, axis=1)
     assert np.all(np.diff(d) < 0) and d[-1] < 1e-10
 
@@ -269,7 +286,7 @@ def test_derivatives_match_finite_differences(mesh):
     fid, uv = _queries(ev)
     st = ev.stencil(fid, uv)
     p, du, dv = (np.asarray(x) for x in st.derivatives(v, uv))
-    np.testing.assert_allclose(p, np.asarray(ev(v, fid, uv)), atol=1e-15)
+    np.testing.assert_allclose(p, _at(ev, v, fid, uv), atol=1e-15)
     h = 1e-6
     for d, e in ((du, [h, 0]), (dv, [0, h])):
         fd = (np.asarray(st(v, uv + e)) - np.asarray(st(v, uv - e))) / (2 * h)
@@ -280,12 +297,13 @@ def test_normals_are_unit_and_orthogonal_to_the_derivatives():
     v, f = mixed_mesh()
     ev = evaluator(f, CC)
     fid, uv = _queries(ev)
-    nrm = np.asarray(ev.normals(v, fid, uv))
-    _, du, dv = (np.asarray(x) for x in ev.derivatives(v, fid, uv))
+    m, fid_p, uv_p = padded_queries(fid, uv, PADDED)
+    nrm = np.asarray(ev.normals(v, fid_p, uv_p))[:m]
+    _, du, dv = _derivatives_at(ev, v, fid, uv)
     np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1, atol=1e-12)
     assert np.abs((nrm * du).sum(1)).max() < 1e-12 and np.abs((nrm * dv).sum(1)).max() < 1e-12
     # Outward on a closed, counter-clockwise mesh.
-    assert np.all((nrm * (np.asarray(ev(v, fid, uv)) - v.mean(0))).sum(1) > 0)
+    assert np.all((nrm * (_at(ev, v, fid, uv) - v.mean(0))).sum(1) > 0)
 
 
 def test_gradients_with_respect_to_cage_and_uv():
@@ -299,7 +317,7 @@ def test_gradients_with_respect_to_cage_and_uv():
     check_grads(lambda x: (st(v, x) * w).sum(), (jnp.asarray(uv),), order=1, modes=["fwd", "rev"], eps=1e-6)
     # ev(...) itself under jax.grad reads the values of uv through the tracer.
     g = jax.grad(lambda x: (ev(v, fid, x) * w).sum())(jnp.asarray(uv))
-    _, du, dv = ev.derivatives(v, fid, uv)
+    _, du, dv = _derivatives_at(ev, v, fid, uv)
     np.testing.assert_allclose(g, np.stack([(du * w).sum(1), (dv * w).sum(1)], 1), atol=1e-12)
     gc = jax.grad(lambda c: (ev(c, fid, uv) * w).sum())(jnp.asarray(v))
     np.testing.assert_allclose(gc, np.asarray(jax.grad(lambda c: (st(c, uv) * w).sum())(jnp.asarray(v))))
@@ -479,12 +497,12 @@ def test_loop_fallback_is_exact_at_the_corners_of_its_faces():
         h0 = topo.faces.offsets[:-1]
         ids = np.stack([f[:, 0], f[:, 1], f[:, 2], *(len(v) + topo.he_edge[h0 + i] for i in range(3))], 1)
         fid = np.repeat(np.arange(len(f)), len(uvs))
-        got = np.asarray(ev(v, fid, np.tile(uvs, (len(f), 1)))).reshape(len(f), len(uvs), 3)
+        got = _at(ev, v, fid, np.tile(uvs, (len(f), 1))).reshape(len(f), len(uvs), 3)
         np.testing.assert_allclose(got, lim[ids], atol=1e-13 * _diag(v))
         # Inside the corner child (a, ab, ca) of each face: the fallback's linear blend where it
         # applies, the exact patch elsewhere; the blend must hold on some faces and not all.
         uv = np.array([[0.1, 0.15]])
-        inside = np.asarray(ev(v, np.arange(len(f)), np.repeat(uv, len(f), 0)))
+        inside = _at(ev, v, np.arange(len(f)), np.repeat(uv, len(f), 0))
         blend = 0.5 * lim[ids[:, 0]] + 0.2 * lim[ids[:, 3]] + 0.3 * lim[ids[:, 5]]
         linear = np.abs(inside - blend).max(axis=1) < 1e-13 * _diag(v)
         assert 0 < linear.sum() < len(f), linear.sum()

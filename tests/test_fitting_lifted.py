@@ -47,19 +47,20 @@ def _evaluators_freed():
     _evaluator.cache_clear()
 
 
-# The evaluator's programs are compiled per query count: reference evaluations below are
-# padded to one of two counts (conftest's padded_queries).
-PADDED = (1024, 4096)
-
-
-def _at(scheme, v, fid, uv):
-    m, fid, uv = padded_queries(fid, np.asarray(uv, dtype=np.float64), PADDED)
-    return np.asarray(_evaluator(scheme)(v, fid, uv))[:m]
+# The evaluator's programs are compiled per query count and order: every reference evaluation
+# below is ``ev.derivatives`` padded to one count (conftest's padded_queries), so that each
+# scheme's evaluator compiles one program; positions are taken from it.
+PADDED = (4096,)
 
 
 def _derivatives_at(scheme, v, fid, uv):
     m, fid, uv = padded_queries(fid, np.asarray(uv, dtype=np.float64), PADDED)
     return tuple(np.asarray(a)[:m] for a in _evaluator(scheme).derivatives(v, fid, uv))
+
+
+def _at(scheme, v, fid, uv):
+    """Limit positions (``ev(v, fid, uv)``, from :func:`_derivatives_at`'s program)."""
+    return _derivatives_at(scheme, v, fid, uv)[0]
 
 
 def _samples(v, f, scheme, m, seed=1):
@@ -202,7 +203,9 @@ def test_footpoints_started_on_the_wrong_faces_walk_back(scheme):
 
 def test_lifted_with_a_robust_loss_ignores_outliers():
     v, f = _loop_cage()
-    points, _, _ = _samples(v, f, "loop", 600)
+    # 500 points (450 on the surface, 50 outliers), as the exact recoveries above: the same
+    # query-count buckets, so the solver's programs compiled there serve.
+    points, _, _ = _samples(v, f, "loop", 500)
     rng = np.random.default_rng(4)
     n_out = len(points) // 10
     direction = rng.normal(size=(n_out, 3))
@@ -214,8 +217,8 @@ def test_lifted_with_a_robust_loss_ignores_outliers():
         result = fitting.fit(scan, start, f, "loop", LEVELS, method="lifted", robust=loss, s2t_weight=0.0,
                              max_iterations=30, tol=0.0, measure_result=False)
         errors[loss] = np.abs(result.vertices - v).max()
-    # measured: l2 1.07, cauchy 0.016 (of a cage of radius 1; IRLS re-weights every iteration,
-    # so the robust fit converges linearly)
+    # measured: l2 3.8, cauchy 0.017 (of a cage of radius 1; with 600 points l2 1.2, cauchy 0.016;
+    # IRLS re-weights every iteration, so the robust fit converges linearly)
     assert errors["cauchy"] < 0.03
     assert errors["l2"] > 20 * errors["cauchy"]
 

@@ -114,21 +114,22 @@ def _builders_freed():
         builder.cache_clear()
 
 
-# One query count per evaluation program where the count is not the point (conftest's
-# padded_queries).
-PADDED = (512, 4096)
-
-
-def _at(ev, cage, fid, uv):
-    """``ev(cage, fid, uv)`` through ``padded_queries``, as a numpy array."""
-    m, fid, uv = padded_queries(fid, uv, PADDED)
-    return np.asarray(ev(cage, fid, uv))[:m]
+# The evaluator is the reference here, not the code under test: every evaluation in this file
+# is one program per evaluator, ``ev.derivatives`` at one query count (conftest's
+# padded_queries) with float64 parameters (float32 ones are exact in float64, and a float64
+# cage is evaluated in float64 either way), positions taken from it.
+PADDED = (4096,)
 
 
 def _derivatives_at(ev, cage, fid, uv):
     """``ev.derivatives(cage, fid, uv)`` through ``padded_queries``, as numpy arrays."""
-    m, fid, uv = padded_queries(fid, uv, PADDED)
+    m, fid, uv = padded_queries(np.asarray(fid), np.asarray(uv, dtype=np.float64), PADDED)
     return tuple(np.asarray(z)[:m] for z in ev.derivatives(cage, fid, uv))
+
+
+def _at(ev, cage, fid, uv):
+    """The limit positions ``ev(cage, fid, uv)`` (from :func:`_derivatives_at`'s program)."""
+    return _derivatives_at(ev, cage, fid, uv)[0]
 
 
 def _domain(scheme):
@@ -278,6 +279,7 @@ def test_long_step_lands_where_small_steps_land(key, dtype):
     ev = _evaluator(key, None if dtype == np.float64 else dtype)  # float64: the default
     rng = np.random.default_rng(11)
     fid, uv = _starts(scheme, ev, 200, rng, dtype)
+    fid = fid.astype(np.int32)  # the ids the walk returns: one walk program for all the calls below
     delta = (rng.standard_normal((200, 2)) * 1.2).astype(dtype)
     f_long, uv_long, step_long = walk_jit(adj, fid, uv, delta)
     f_cur, uv_cur, piece = jnp.asarray(fid), jnp.asarray(uv), jnp.asarray(delta / 7)
@@ -318,7 +320,7 @@ def _flat(scheme):
 def _flat_setup(scheme, m, dtype, rng):
     v, adj, ev = _flat(scheme)
     fid, uv = _starts(scheme, ev, m, rng, dtype)
-    p, du, dv = (np.asarray(z)[:, :2] for z in ev.derivatives(v, fid, uv))
+    p, du, dv = (z[:, :2] for z in _derivatives_at(ev, v, fid, uv))
     return v, adj, ev, fid, uv, p, np.stack([du, dv], -1)  # jac [M, 2 (x, y), 2 (u, v)]
 
 
@@ -338,7 +340,7 @@ def test_walking_on_a_flat_regular_grid_is_translation(scheme, dtype):
     f_new, uv_new, _ = walk_jit(adj, fid, uv, delta.astype(dtype))
     f_new = np.asarray(f_new)
     assert np.mean(f_new[keep] != fid[keep]) > 0.8
-    got = np.asarray(ev(v, f_new, np.asarray(uv_new)))[:, :2]
+    got = _at(ev, v, f_new, np.asarray(uv_new))[:, :2]
     np.testing.assert_allclose(got[keep], want[keep], atol=1e-12 if dtype == np.float64 else 1e-5)
 
 
@@ -354,13 +356,13 @@ def test_walking_along_edges_is_translation_too(scheme):
     uv = np.tile([[0.5, 0.0]], (len(fid), 1))  # the middle of edge 0 (v = 0)
     delta = np.stack([np.repeat(rng.uniform(-3, 3, n), 3), np.tile([0.0, 1e-200, -1e-200], n)], 1)
     delta = np.concatenate([delta, np.zeros((1, 2))])
-    p, du, dv = (np.asarray(z)[:, :2] for z in ev.derivatives(v, fid, uv))
+    p, du, dv = (z[:, :2] for z in _derivatives_at(ev, v, fid, uv))
     want = p + du * delta[:, :1] + dv * delta[:, 1:]
     keep = np.all((want > 1e-9) & (want < 1 - 1e-9), axis=1)
     assert keep.sum() > 60
     # Every step is walked (one query count for the file's programs); the kept ones are checked.
     f_new, uv_new, _ = walk_jit(adj, fid, uv, delta)
-    got = np.asarray(ev(v, np.asarray(f_new), np.asarray(uv_new)))[:, :2]
+    got = _at(ev, v, np.asarray(f_new), np.asarray(uv_new))[:, :2]
     np.testing.assert_allclose(got[keep], want[keep], atol=1e-12)
 
 
@@ -382,7 +384,7 @@ def test_walk_stops_on_the_boundary(scheme, dtype):
     # Up to 11 cells of 2 triangles: more than the default 16 crossings for some.
     f_new, uv_new = walk_64(adj, fid, uv, delta.astype(dtype))
     f_new, uv_new = np.asarray(f_new), np.asarray(uv_new)
-    got = np.asarray(ev(v, f_new, uv_new))[:, :2]
+    got = _at(ev, v, f_new, uv_new)[:, :2]
     tol = 1e-12 if dtype == np.float64 else 1e-5
     np.testing.assert_allclose(got, want, atol=tol)
     # The stopped points lie on an edge of their face that has no neighbour.
