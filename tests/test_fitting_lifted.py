@@ -17,6 +17,11 @@ from fitting.targets import from_points
 from subdiv_jax import errors as sj_errors
 
 LEVELS = 2
+# Query counts: the limit surface's programs are compiled per bucket of queries
+# (limit_surface.bucket), and the solver's fits below query the 500 points of ``_samples``
+# (bucket 512); the device-surface tests use counts of that bucket too, so that the programs
+# they compile serve the fits.
+N_QUERIES = 500
 
 
 def _loop_cage():
@@ -82,7 +87,7 @@ def test_limit_surface_matches_the_evaluator_and_finite_differences(scheme):
     v, f = CAGES[scheme]()
     with solve.float64():
         surface = limit_surface.LimitSurface(f, scheme, LEVELS)
-        _, fid, uv = _samples(v, f, scheme, 40)
+        _, fid, uv = _samples(v, f, scheme, N_QUERIES)
         uv = 0.05 + 0.9 * uv
         pos, du, dv = _derivatives_at(scheme, v, fid, uv)
         got, t, second = surface.second_derivatives(v, fid, uv)
@@ -126,7 +131,7 @@ def test_walk_crosses_faces_continuously(scheme):
     v, f = CAGES[scheme]()
     with solve.float64():
         surface = limit_surface.LimitSurface(f, scheme, LEVELS)
-        _, fid, uv = _samples(v, f, scheme, 300)
+        _, fid, uv = _samples(v, f, scheme, N_QUERIES)
         uv = 0.2 + 0.6 * uv if scheme == "catmull_clark" else np.where(uv.sum(1, keepdims=True) > 0.8, uv / 2, uv)
         uv[:, 1] = 1e-6
         p0, _, dv = _derivatives_at(scheme, v, fid, uv)
@@ -148,14 +153,14 @@ def test_query_sizes_share_a_bucket_and_compile_once():
         16, 16, 18, 320, 20_480, 20_480, 22_528]
     with solve.float64():
         surface = limit_surface.LimitSurface(f, "loop", LEVELS)
-        _, fid, uv = _samples(v, f, "loop", 300)
+        _, fid, uv = _samples(v, f, "loop", N_QUERIES)
         first = surface.weights(fid, uv)
         compiled = limit_surface._weights._cache_size()
-        again = surface.weights(fid[:290], uv[:290])  # another size in the same bucket (320)
+        again = surface.weights(fid[:490], uv[:490])  # another size in the same bucket (512)
         assert limit_surface._weights._cache_size() == compiled
     for a, b in zip(first, again):
-        np.testing.assert_array_equal(a[:290], b)
-    assert first[0].shape[0] == 300
+        np.testing.assert_array_equal(a[:490], b)
+    assert first[0].shape[0] == N_QUERIES
 
 
 # ------------------------------------------------------------------------- the solver
@@ -164,7 +169,7 @@ def test_query_sizes_share_a_bucket_and_compile_once():
 @pytest.mark.parametrize("scheme", sorted(CAGES))
 def test_lifted_recovers_a_known_cage_exactly(scheme):
     v, f = CAGES[scheme]()
-    points, _, _ = _samples(v, f, scheme, 500)
+    points, _, _ = _samples(v, f, scheme, N_QUERIES)
     start = v + 0.02 * np.random.default_rng(2).normal(size=v.shape)
     result = fitting.fit(points, start, f, scheme, LEVELS, method="lifted", s2t_weight=0.0, fairness=0.0,
                          tol=0.0, max_iterations=30, measure_result=False)
@@ -184,7 +189,7 @@ def test_lifted_recovers_a_known_cage_exactly(scheme):
 def test_footpoints_started_on_the_wrong_faces_walk_back(scheme):
     v, f = CAGES[scheme]()
     # 500 points, as the exact recovery above: the same query-count buckets, the same programs.
-    points, fid, uv = _samples(v, f, scheme, 500)
+    points, fid, uv = _samples(v, f, scheme, N_QUERIES)
     with solve.float64():
         surface = limit_surface.LimitSurface(f, scheme, LEVELS)
         # every footpoint pushed a third of a face away, many onto another face
@@ -205,7 +210,7 @@ def test_lifted_with_a_robust_loss_ignores_outliers():
     v, f = _loop_cage()
     # 500 points (450 on the surface, 50 outliers), as the exact recoveries above: the same
     # query-count buckets, so the solver's programs compiled there serve.
-    points, _, _ = _samples(v, f, "loop", 500)
+    points, _, _ = _samples(v, f, "loop", N_QUERIES)
     rng = np.random.default_rng(4)
     n_out = len(points) // 10
     direction = rng.normal(size=(n_out, 3))
