@@ -61,10 +61,21 @@ def weight_dtype(dtype) -> np.dtype:
     return np.dtype(jax.dtypes.canonicalize_dtype(want))
 
 
+def on_device(values: np.ndarray, dtype=None) -> Array:
+    """A host array as a device array: ``jnp.asarray(values, dtype)`` without its compilation.
+
+    ``jnp.asarray`` of a numpy array lifts it with a jitted ``stage`` program compiled once per
+    shape and dtype (JAX 0.10: about 30 ms for each new shape, most of the host time of building a
+    small plan); ``jax.device_put`` copies it as it is. Same result: the dtype canonicalised as
+    ``jnp.asarray`` does (x64 on or off, thread-local settings too), an uncommitted array on the
+    default device, not weakly typed."""
+    return jax.device_put(np.asarray(values, dtype=dtype))
+
+
 def frozen(values: np.ndarray, dtype) -> Array:
     """Host floats as a device array of their bit patterns (``uint32``/``uint64``)."""
     dtype = weight_dtype(dtype)
-    return jnp.asarray(np.ascontiguousarray(np.asarray(values, dtype=dtype)).view(WEIGHT_BITS[dtype]))
+    return on_device(np.ascontiguousarray(np.asarray(values, dtype=dtype)).view(WEIGHT_BITS[dtype]))
 
 
 def thawed(bits: Array) -> Array:
@@ -222,10 +233,10 @@ def _device_table(packed: tuple[np.ndarray, ...], shape: tuple[int, int], dtype)
     settings such as ``jax.enable_x64`` apply)."""
     index, weight, tail_row, tail_col, tail_weight = packed
     return Table(
-        index=jnp.asarray(index),
+        index=on_device(index),
         weight_bits=frozen(weight, dtype),
-        tail_row=jnp.asarray(tail_row, dtype=jnp.int32),
-        tail_col=jnp.asarray(tail_col, dtype=jnp.int32),
+        tail_row=on_device(tail_row, dtype=np.int32),
+        tail_col=on_device(tail_col, dtype=np.int32),
         tail_weight_bits=frozen(tail_weight, dtype),
         n_rows=int(shape[0]),
         n_cols=int(shape[1]),
