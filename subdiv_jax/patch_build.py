@@ -16,7 +16,6 @@ table's answers equal the host path's:
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
@@ -25,7 +24,7 @@ from .evaluator import MAX_POWER
 from .patch_bases import power_matrix
 from .patch_table import SHALLOW_LEVELS, PatchTable, iso_cells
 from .patches import _csr
-from .stencil import frozen
+from .stencil import frozen, on_device
 
 MAX_TREE_NODES = 250_000  # adaptive sub-faces kept in one table (semi-sharp creases grow 2^depth)
 # A point inside each child (quads: the four quadrants; triangles: the corner ones, the middle).
@@ -174,7 +173,7 @@ def build_patch_table(ev) -> PatchTable:
     groups = tuple((base[int(n)], int(np.sum(val[stam] == n))) for n in valences)
     index, weight = patches.pack(ev.n_vertices, n_points)
     iso_node, iso_steps = _iso_cells(ev)
-    i32 = lambda x: jnp.asarray(x, dtype=jnp.int32)  # noqa: E731
+    i32 = lambda x: on_device(x, dtype=np.int32)  # noqa: E731
     return PatchTable(
         iso_node=i32(iso_node), iso_steps=i32(iso_steps), node_kind=i32(kind), node_rot=i32(rot),
         node_patch=i32(node_patch), node_entry=i32(entry), node_sub=i32(node_sub), node_child=i32(node_child),

@@ -39,6 +39,7 @@ from jaxtyping import Array, Float, Int
 
 from .errors import OptionError, ParameterError
 from .mesh import as_faces, require_arity
+from .stencil import on_device
 from .topology import build_topology
 
 SCHEMES = ("catmull_clark", "loop")
@@ -199,9 +200,9 @@ def ptex_adjacency(faces, scheme: str = "catmull_clark") -> PtexAdjacency:
     maps = np.zeros((n_ptex, n_e, 2, 2, 3))
     maps[has] = _affine(np.stack([a, b, c], 1), np.stack([a2, b2, c2], 1))
     return PtexAdjacency(
-        neighbor=jnp.asarray(nb, dtype=jnp.int32),
-        neighbor_edge=jnp.asarray(nb_edge, dtype=jnp.int32),
-        affine=jnp.asarray(maps, dtype=jnp.result_type(float)),
+        neighbor=on_device(nb, dtype=np.int32),
+        neighbor_edge=on_device(nb_edge, dtype=np.int32),
+        affine=on_device(maps, dtype=jnp.result_type(float)),
     )
 
 
@@ -260,7 +261,7 @@ def level_to_ptex(faces, scheme: str, levels: int) -> LevelPtex:
 
 
 def _level(fid: np.ndarray, t: np.ndarray) -> LevelPtex:
-    return LevelPtex(jnp.asarray(fid, dtype=jnp.int32), jnp.asarray(t, dtype=jnp.result_type(float)))
+    return LevelPtex(on_device(fid, dtype=np.int32), on_device(t, dtype=jnp.result_type(float)))
 
 
 def _compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
