@@ -16,7 +16,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 # Loop's quartic box spline on the 12 control points of a regular triangle, in the order of
-# ``_Triangles.ev_points`` with n = 6 (lattice coordinates ``LOOP_LATTICE``): rows are control
+# ``TrianglePatches.ev_points`` with n = 6 (lattice coordinates ``LOOP_LATTICE``): rows are control
 # points, columns the monomials u^a v^b of ``LOOP_MONOMIALS``, times 1/24. Derived from our own
 # Loop stencils and the regular limit mask 1/2 v + 1/12 sum(e): the limit values at the 15
 # lattice points of level 2 in the triangle determine a quartic exactly (the values at the 45

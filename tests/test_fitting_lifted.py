@@ -17,6 +17,11 @@ from fitting.targets import from_points
 from subdiv_jax import errors as sj_errors
 
 LEVELS = 2
+# Query counts: the limit surface's programs are compiled per bucket of queries
+# (limit_surface.bucket), and the solver's fits below query the 500 points of ``_samples``
+# (bucket 512); the device-surface tests use counts of that bucket too, so that the programs
+# they compile serve the fits.
+N_QUERIES = 500
 
 
 def _loop_cage():
@@ -47,19 +52,20 @@ def _evaluators_freed():
     _evaluator.cache_clear()
 
 
-# The evaluator's programs are compiled per query count: reference evaluations below are
-# padded to one of two counts (conftest's padded_queries).
-PADDED = (1024, 4096)
-
-
-def _at(scheme, v, fid, uv):
-    m, fid, uv = padded_queries(fid, np.asarray(uv, dtype=np.float64), PADDED)
-    return np.asarray(_evaluator(scheme)(v, fid, uv))[:m]
+# The evaluator's programs are compiled per query count and order: every reference evaluation
+# below is ``ev.derivatives`` padded to one count (conftest's padded_queries), so that each
+# scheme's evaluator compiles one program; positions are taken from it.
+PADDED = (4096,)
 
 
 def _derivatives_at(scheme, v, fid, uv):
     m, fid, uv = padded_queries(fid, np.asarray(uv, dtype=np.float64), PADDED)
     return tuple(np.asarray(a)[:m] for a in _evaluator(scheme).derivatives(v, fid, uv))
+
+
+def _at(scheme, v, fid, uv):
+    """Limit positions (``ev(v, fid, uv)``, from :func:`_derivatives_at`'s program)."""
+    return _derivatives_at(scheme, v, fid, uv)[0]
 
 
 def _samples(v, f, scheme, m, seed=1):
@@ -81,7 +87,7 @@ def test_limit_surface_matches_the_evaluator_and_finite_differences(scheme):
     v, f = CAGES[scheme]()
     with solve.float64():
         surface = limit_surface.LimitSurface(f, scheme, LEVELS)
-        _, fid, uv = _samples(v, f, scheme, 40)
+        _, fid, uv = _samples(v, f, scheme, N_QUERIES)
         uv = 0.05 + 0.9 * uv
         pos, du, dv = _derivatives_at(scheme, v, fid, uv)
         got, t, second = surface.second_derivatives(v, fid, uv)
@@ -125,7 +131,7 @@ def test_walk_crosses_faces_continuously(scheme):
     v, f = CAGES[scheme]()
     with solve.float64():
         surface = limit_surface.LimitSurface(f, scheme, LEVELS)
-        _, fid, uv = _samples(v, f, scheme, 300)
+        _, fid, uv = _samples(v, f, scheme, N_QUERIES)
         uv = 0.2 + 0.6 * uv if scheme == "catmull_clark" else np.where(uv.sum(1, keepdims=True) > 0.8, uv / 2, uv)
         uv[:, 1] = 1e-6
         p0, _, dv = _derivatives_at(scheme, v, fid, uv)
@@ -147,14 +153,14 @@ def test_query_sizes_share_a_bucket_and_compile_once():
         16, 16, 18, 320, 20_480, 20_480, 22_528]
     with solve.float64():
         surface = limit_surface.LimitSurface(f, "loop", LEVELS)
-        _, fid, uv = _samples(v, f, "loop", 300)
+        _, fid, uv = _samples(v, f, "loop", N_QUERIES)
         first = surface.weights(fid, uv)
         compiled = limit_surface._weights._cache_size()
-        again = surface.weights(fid[:290], uv[:290])  # another size in the same bucket (320)
+        again = surface.weights(fid[:490], uv[:490])  # another size in the same bucket (512)
         assert limit_surface._weights._cache_size() == compiled
     for a, b in zip(first, again):
-        np.testing.assert_array_equal(a[:290], b)
-    assert first[0].shape[0] == 300
+        np.testing.assert_array_equal(a[:490], b)
+    assert first[0].shape[0] == N_QUERIES
 
 
 # ------------------------------------------------------------------------- the solver
@@ -163,7 +169,7 @@ def test_query_sizes_share_a_bucket_and_compile_once():
 @pytest.mark.parametrize("scheme", sorted(CAGES))
 def test_lifted_recovers_a_known_cage_exactly(scheme):
     v, f = CAGES[scheme]()
-    points, _, _ = _samples(v, f, scheme, 500)
+    points, _, _ = _samples(v, f, scheme, N_QUERIES)
     start = v + 0.02 * np.random.default_rng(2).normal(size=v.shape)
     result = fitting.fit(points, start, f, scheme, LEVELS, method="lifted", s2t_weight=0.0, fairness=0.0,
                          tol=0.0, max_iterations=30, measure_result=False)
@@ -183,7 +189,7 @@ def test_lifted_recovers_a_known_cage_exactly(scheme):
 def test_footpoints_started_on_the_wrong_faces_walk_back(scheme):
     v, f = CAGES[scheme]()
     # 500 points, as the exact recovery above: the same query-count buckets, the same programs.
-    points, fid, uv = _samples(v, f, scheme, 500)
+    points, fid, uv = _samples(v, f, scheme, N_QUERIES)
     with solve.float64():
         surface = limit_surface.LimitSurface(f, scheme, LEVELS)
         # every footpoint pushed a third of a face away, many onto another face
@@ -202,7 +208,9 @@ def test_footpoints_started_on_the_wrong_faces_walk_back(scheme):
 
 def test_lifted_with_a_robust_loss_ignores_outliers():
     v, f = _loop_cage()
-    points, _, _ = _samples(v, f, "loop", 600)
+    # 500 points (450 on the surface, 50 outliers), as the exact recoveries above: the same
+    # query-count buckets, so the solver's programs compiled there serve.
+    points, _, _ = _samples(v, f, "loop", N_QUERIES)
     rng = np.random.default_rng(4)
     n_out = len(points) // 10
     direction = rng.normal(size=(n_out, 3))
@@ -214,8 +222,8 @@ def test_lifted_with_a_robust_loss_ignores_outliers():
         result = fitting.fit(scan, start, f, "loop", LEVELS, method="lifted", robust=loss, s2t_weight=0.0,
                              max_iterations=30, tol=0.0, measure_result=False)
         errors[loss] = np.abs(result.vertices - v).max()
-    # measured: l2 1.07, cauchy 0.016 (of a cage of radius 1; IRLS re-weights every iteration,
-    # so the robust fit converges linearly)
+    # measured: l2 3.8, cauchy 0.017 (of a cage of radius 1; with 600 points l2 1.2, cauchy 0.016;
+    # IRLS re-weights every iteration, so the robust fit converges linearly)
     assert errors["cauchy"] < 0.03
     assert errors["l2"] > 20 * errors["cauchy"]
 
