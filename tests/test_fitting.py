@@ -99,8 +99,22 @@ def test_projection_regions_and_degenerate_triangles():
     assert np.allclose(closest, [[0.5, 0, 0]]) and np.isclose(d2[0], 1.0)
 
 
+def test_exact_query_on_a_degenerate_triangle():
+    """The AABB query's barycentric coordinates come from its closest point; a zero-area
+    (collinear) triangle has none, so its footpoints go through the edge projection."""
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0], [3, 0, 0], [4, 0, 0]])
+    t = np.array([[0, 1, 2], [3, 4, 5]])
+    p = np.array([[3.0, 0.5, 0.0], [3.5, 0.0, -0.25], [0.2, 0.2, 1.0]])
+    fp = correspond.ClosestPoints(v, t).query(p)
+    np.testing.assert_array_equal(fp.face, [1, 1, 0])
+    np.testing.assert_allclose(fp.distance, [0.5, 0.25, 1.0], atol=1e-12)
+    np.testing.assert_allclose(fp.points, [[3, 0, 0], [3.5, 0, 0], [0.2, 0.2, 0]], atol=1e-12)
+    assert np.all(fp.bary >= -1e-12) and np.allclose(fp.bary.sum(1), 1)
+    np.testing.assert_allclose(np.einsum("mi,mij->mj", fp.bary, v[t[fp.face]]), fp.points, atol=1e-12)
+
+
 def test_closest_points_match_igl():
-    igl = pytest.importorskip("igl")
+    import igl  # a dependency of the package
     rng = np.random.default_rng(1)
     m = trimesh.creation.torus(major_radius=1.0, minor_radius=0.3)
     v, t = np.asarray(m.vertices, float), np.asarray(m.faces)
