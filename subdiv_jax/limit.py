@@ -76,6 +76,7 @@ its method ``limit_masks(topo, sharp, level) -> LimitMasks`` (Loop and Catmull-C
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import equinox as eqx
@@ -210,7 +211,7 @@ class _Ring:
         owner = np.repeat(np.arange(n_v), count)
         p = np.arange(len(nbr))
         j = p - offsets[owner]
-        edge = creases.find_edges(topo, np.stack([owner, nbr], axis=1))
+        edge = topo.ring_edges
         sharp_entry = sharp.edge[edge] > 0
         rule = creases.vertex_rules(topo, sharp)  # corner, crease or smooth (darts are smooth)
         # Smooth masks need a closed fan of at least three faces; valence 2 takes the corner masks.
@@ -237,18 +238,39 @@ class _Ring:
     def entry(self, per_vertex: np.ndarray) -> np.ndarray:
         return per_vertex[self.owner]
 
+    @functools.cached_property
+    def pattern(self) -> _Pattern:
+        return _Pattern(self)
 
-def _matrix(n: int, parts) -> sp.csr_matrix:
-    """CSR ``[n, n]`` from ``(rows, cols, weights)`` parts, duplicates summed, zeros dropped."""
-    rows = np.concatenate([np.asarray(r, np.int64) for r, _, _ in parts])
-    cols = np.concatenate([np.asarray(c, np.int64) for _, c, _ in parts])
-    w = np.concatenate([np.asarray(x, np.float64) for _, _, x in parts])
-    w = np.where(np.abs(w) < 1e-15, 0.0, w)  # cos(pi/2) and the like: exact zeros
-    keep = (w != 0) & (cols >= 0)
-    m = sp.csr_matrix((w[keep], (rows[keep], cols[keep])), shape=(n, n))
-    m.sum_duplicates()
-    m.eliminate_zeros()
-    return m
+
+class _Pattern:
+    """The entries ``(owner, centre | neighbour | quad corner)`` of a level's masks, sorted by row
+    and column once, so that each mask is a sum of its weights per entry (no sort per mask)."""
+
+    def __init__(self, ring: "_Ring"):
+        v = np.arange(ring.n_v)
+        rows = np.concatenate([v, ring.owner, ring.owner])
+        cols = np.concatenate([v, ring.nbr, ring.diag])
+        valid = np.flatnonzero(cols >= 0)
+        keys = rows[valid] * np.int64(max(ring.n_v, 1)) + cols[valid]
+        order = np.argsort(keys, kind="stable")
+        self.take = valid[order]  # the weight of each sorted entry
+        keys = keys[order]
+        first = np.concatenate([[True], keys[1:] != keys[:-1]]) if len(keys) else np.zeros(0, bool)
+        self.entry = np.cumsum(first) - 1  # [valid] the distinct entry of each sorted weight
+        self.rows, self.cols = np.divmod(keys[first], np.int64(max(ring.n_v, 1)))
+        self.n = ring.n_v
+
+    def csr(self, weights: np.ndarray) -> sp.csr_matrix:
+        """CSR ``[n, n]`` of the weights ``[n + 2 R]`` (centres, neighbours, quad corners):
+        duplicates summed, zeros (and ``|w| < 1e-15``: ``cos(pi/2)`` and the like) dropped."""
+        w = weights[self.take]
+        w = np.where(np.abs(w) < 1e-15, 0.0, w)
+        total = np.bincount(self.entry, weights=w, minlength=len(self.rows))
+        keep = total != 0
+        index = np.int32 if self.n < 2**31 - 1 else np.int64
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(self.rows[keep], minlength=self.n))]).astype(index)
+        return sp.csr_matrix((total[keep], self.cols[keep].astype(index), indptr), shape=(self.n, self.n))
 
 
 class _Weights:
@@ -262,10 +284,7 @@ class _Weights:
         self.face = np.zeros(len(ring.nbr))
 
     def csr(self) -> sp.csr_matrix:
-        r = self.ring
-        v = np.arange(r.n_v)
-        face = np.where(r.diag >= 0, self.face, 0.0)
-        return _matrix(r.n_v, [(v, v, self.centre), (r.owner, r.nbr, self.edge), (r.owner, r.diag, face)])
+        return self.ring.pattern.csr(np.concatenate([self.centre, self.edge, self.face]))
 
 
 def _common(ring: _Ring, scale_t1: float, corner_scale: float):

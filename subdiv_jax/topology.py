@@ -143,7 +143,7 @@ class Topology:
         fans_per_vertex = np.bincount(pairs // (fan.max() + 1), minlength=self.n_vertices)
         return fans_per_vertex > 1
 
-    @cached_property
+    @property
     def rings(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Ordered one-rings as CSR ``(offsets [V+1], vertices, faces)``.
 
@@ -153,25 +153,43 @@ class Topology:
         starts at the boundary neighbour whose edge leaves ``v`` along the face orientation.
         Non-manifold vertices list their fans one after another.
         """
+        return self._ring_slots[:3]
+
+    @property
+    def ring_edges(self) -> np.ndarray:
+        """``[R]`` the edge from each vertex to each of its :attr:`rings` neighbours."""
+        return self.he_edge[self._ring_slots[3]]
+
+    @cached_property
+    def _ring_slots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         fan, rank = self.fans
         n = len(self.he_src)
-        order = np.lexsort((rank, fan, self.he_src))
+        # Half-edges by (source, fan, rank), without a sort of all of them: the fans sorted by
+        # (source, fan) give each fan its first slot, and a half-edge's slot adds its rank.
+        n_fans = int(fan.max()) + 1 if n else 0
+        fan_src = np.zeros(n_fans, dtype=np.int64)
+        fan_src[fan] = self.he_src
+        fan_order = np.argsort(fan_src * n_fans + np.arange(n_fans))
+        fan_start = np.empty(n_fans, dtype=np.int64)
+        fan_start[fan_order] = np.concatenate([[0], np.cumsum(np.bincount(fan, minlength=n_fans)[fan_order])[:-1]])
+        order = np.empty(n, dtype=np.int64)
+        order[fan_start[fan] + rank] = np.arange(n)
         # Each outgoing half-edge gives its destination; an open fan ends with one extra neighbour,
-        # the source of prev(h) of its last half-edge.
-        last = np.zeros(n, dtype=bool)
-        succ = self.he_twin[self.he_prev]
-        last[succ < 0] = True
-        src = self.he_src[order]
-        n_extra = last[order]
-        verts = np.stack([self.he_dst[order], self.he_src[self.he_prev[order]]], axis=1)
-        facs = np.stack([self.he_face[order], np.full(n, -1)], axis=1)
-        keep = np.stack([np.ones(n, dtype=bool), n_extra], axis=1)
-        ring_v = verts[keep]
-        ring_f = facs[keep]
-        ring_src = np.repeat(src, 1 + n_extra)
-        counts = np.bincount(ring_src, minlength=self.n_vertices)
+        # the source of prev(h) of its last half-edge, in the slot after it.
+        extra = (self.he_twin[self.he_prev] < 0)[order]
+        slot = np.arange(n) + np.concatenate([[0], np.cumsum(extra)[:-1]]) if n else np.zeros(0, np.int64)
+        ring_v = np.empty(n + int(extra.sum()), dtype=np.int64)
+        ring_f = np.full(len(ring_v), -1, dtype=np.int64)
+        ring_v[slot] = self.he_dst[order]
+        ring_f[slot] = self.he_face[order]
+        ring_v[slot[extra] + 1] = self.he_src[self.he_prev[order[extra]]]
+        ring_he = np.empty(len(ring_v), dtype=np.int64)  # the half-edge along each ring edge
+        ring_he[slot] = order
+        ring_he[slot[extra] + 1] = self.he_prev[order[extra]]
+        counts = np.bincount(self.he_src, minlength=self.n_vertices)
+        counts += np.bincount(self.he_src[order[extra]], minlength=self.n_vertices)
         offsets = np.concatenate([[0], np.cumsum(counts)])
-        return offsets, ring_v, ring_f
+        return offsets, ring_v, ring_f, ring_he
 
 
 def counting_sort(keys: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
