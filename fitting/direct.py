@@ -47,6 +47,9 @@ from .threads import pool
 SPD_FACTOR = dict(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
 
 
+#: Entries of :class:`FixedGrams`'s matrix made at a time (bounds its temporaries).
+_CHUNK = 1 << 21
+
 #: The six distinct entries ``(c, d)``, ``c <= d``, of a symmetric 3 x 3 weight, in block order.
 PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
@@ -175,15 +178,17 @@ class FixedGrams:
         self.upper_of = np.searchsorted(keys, lo * n + hi)
         counts = np.diff(s.indptr)
         indptr = np.concatenate([[0], np.cumsum(counts * (counts + 1) // 2)])
-        slots = np.empty(indptr[-1], dtype=np.int64)
+        slots = np.empty(indptr[-1], dtype=np.int32 if len(keys) < 2**31 else np.int64)
         data = np.empty(indptr[-1])
         for length in np.unique(counts):
-            r = np.flatnonzero(counts == length)
             a, b = np.triu_indices(length)
-            at = s.indptr[r][:, None]
-            where = (indptr[r][:, None] + np.arange(len(a))).ravel()
-            slots[where] = np.searchsorted(keys, (s.indices[at + a].astype(np.int64) * n + s.indices[at + b]).ravel())
-            data[where] = (s.data[at + a] * s.data[at + b]).ravel()
+            rows = np.flatnonzero(counts == length)
+            for r in np.array_split(rows, -(-len(rows) * len(a) // _CHUNK)):  # bounded temporaries
+                at = s.indptr[r][:, None]
+                where = (indptr[r][:, None] + np.arange(len(a))).ravel()
+                pair = s.indices[at + a].astype(np.int64) * n + s.indices[at + b]
+                slots[where] = np.searchsorted(keys, pair.ravel())
+                data[where] = (s.data[at + a] * s.data[at + b]).ravel()
         self.products = sp.csr_matrix((data, slots, indptr), shape=(k, len(keys))).T  # P [nnz, K] (csc)
 
     def __call__(self, u: np.ndarray) -> list:

@@ -39,6 +39,7 @@ need it); the caller's setting is restored afterwards.
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
 from dataclasses import dataclass
 
@@ -187,9 +188,13 @@ class Problem:
             self.scan_normals = face_normals(self.scan_index.vertices, self.scan_index.triangles)
         s = self.plan.matrix().tocsr()
         self.s = s  # [NR, N]
-        self.s_squared_t = s.multiply(s).T.tocsr()  # [N, NR]
         self.s_t = s.T.tocsr()
         self.lap_t_lap = (lap.T @ lap).tocsr()
+
+    @functools.cached_property
+    def s_squared_t(self):
+        """``[N, NR]`` the squares of ``S^T``'s entries (the optimistix solvers' preconditioner)."""
+        return self.s.multiply(self.s).T.tocsr()
 
 
 def correspondences(problem: Problem, x: np.ndarray, candidates: int | None):
