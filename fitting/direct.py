@@ -40,11 +40,39 @@ import scipy.sparse.linalg as spla
 from .errors import SolverError
 from .threads import pool
 
-#: SuperLU told the matrix is symmetric positive definite: a symmetric ordering and no pivoting.
-#: On the bunny's 5,077-vertex cage (Loop x3, 100k points: 15,231 unknowns, 1.8M non-zeros) it
-#: factorises in 2.3 s, against 8.3 s with the default COLAMD, 3.7 s for cholespy (CHOLMOD) and
-#: 5.5 s for qdldl (measured 2026-12-17 one after the other on the loaded 2-core machine).
-SPD_FACTOR = dict(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+#: SuperLU told the matrix is symmetric positive definite: no pivoting, a symmetric order.
+SPD_FACTOR = dict(diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+
+#: Systems of at least this many unknowns are factorised in :class:`FillOrder`'s METIS order,
+#: smaller ones in SuperLU's own minimum-degree order of ``A^T + A`` (``bench_direct.py``: 0.56-0.70x
+#: the time at 15k unknowns, 1.0x at 1.5k, 0.85-1.2x at 3k).
+METIS_FROM = 10_000
+
+
+class FillOrder:
+    """The fill-reducing order of a level's ``3N x 3N`` systems (unknown ``c * N + vertex``),
+    found for the first matrix and kept (a level's patterns hardly change between iterations):
+    for :data:`METIS_FROM` unknowns or more, METIS's nested dissection of the vertex graph with
+    each vertex's three unknowns side by side; ``None`` below (SuperLU's own order)."""
+
+    def __init__(self):
+        self.perm = None  # [3N]: the unknown taken k-th
+        self.found = False
+
+    def __call__(self, matrix: sp.spmatrix) -> np.ndarray | None:
+        if not self.found and matrix.shape[0] >= METIS_FROM:
+            import pymetis
+
+            n = matrix.shape[0] // 3
+            coo = sp.coo_matrix(matrix)
+            graph = sp.csr_matrix((np.ones(coo.nnz), (coo.row % n, coo.col % n)), shape=(n, n))
+            graph.setdiag(0)
+            graph.eliminate_zeros()
+            adjacency = pymetis.CSRAdjacency(graph.indptr.astype(np.int32), graph.indices.astype(np.int32))
+            vertex = np.asarray(pymetis.nested_dissection(adjacency)[0], dtype=np.int64)
+            self.perm = (np.arange(3)[None, :] * n + vertex[:, None]).ravel()
+        self.found = True
+        return self.perm
 
 
 #: Entries of :class:`FixedGrams`'s matrix made at a time (bounds its temporaries).
@@ -68,6 +96,7 @@ class DirectSolver:
         self.s_t = problem.s_t
         self.lap = problem.lap_t_lap
         self.refined = FixedGrams(self.s)
+        self.order = FillOrder()
 
     def minimiser(self, c: dict, weights) -> np.ndarray:
         """``x [N, 3]`` minimising the frozen energy of correspondences ``c`` (from
@@ -88,18 +117,25 @@ class DirectSolver:
         up = _apply(u, c["near"])
         rhs = (rows.T @ hp + self.s_t @ up + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
         ridge = 1e-12 * max(float(h_mat.diagonal().mean()), 1e-300)
-        x = spd_solve(h_mat + sp.diags(np.full(3 * n, ridge), format="csc"), rhs)
+        x = spd_solve(h_mat + sp.diags(np.full(3 * n, ridge), format="csc"), rhs, self.order)
         return x.reshape(3, n).T
 
 
-def spd_solve(matrix: sp.spmatrix, rhs: np.ndarray) -> np.ndarray:
-    """``matrix^-1 rhs`` of a symmetric positive definite sparse matrix (SuperLU, :data:`SPD_FACTOR`).
+def spd_solve(matrix: sp.spmatrix, rhs: np.ndarray, order: FillOrder) -> np.ndarray:
+    """``matrix^-1 rhs`` of a symmetric positive definite ``3N x 3N`` sparse matrix (SuperLU,
+    :data:`SPD_FACTOR`, in the fill-reducing ``order``).
 
     Raises:
         SolverError: the factorisation failed or gave non-finite values (a singular matrix).
     """
+    perm = order(matrix)
     try:
-        x = spla.splu(sp.csc_matrix(matrix), **SPD_FACTOR).solve(rhs)
+        if perm is None:
+            x = spla.splu(sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", **SPD_FACTOR).solve(rhs)
+        else:
+            x = np.empty_like(rhs)
+            permuted = sp.csc_matrix(matrix)[perm][:, perm].tocsc()
+            x[perm] = spla.splu(permuted, permc_spec="NATURAL", **SPD_FACTOR).solve(rhs[perm])
     except RuntimeError as err:  # SuperLU: "Factor is exactly singular"
         raise SolverError(f"the direct solve failed: {err}") from None
     if not np.all(np.isfinite(x)):

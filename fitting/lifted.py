@@ -122,6 +122,7 @@ class LiftedProblem:
                                      points=points, normals=normals, tree=tree, scan_index=scan_index)
         self.s_lim = self.plan.matrix().tocsr()
         self.limit_grams = direct.FixedGrams(self.s_lim)
+        self.order = direct.FillOrder()
         self.lap_t_lap = self.surface.lap_t_lap
 
     def footpoints(self, c: dict):
@@ -263,7 +264,7 @@ def _step(problem: LiftedProblem, lin: dict, mu: float):
     reduced = lin["h_xx"] - eliminated + sp.diags(mu * lin["h_diag"] + lin["ridge"])
     y = a[:, None] * np.einsum("mcj,mj->mc", t_dinv, lin["g_uv"])  # B_i D_i^-1 g_i, per point
     rhs = -(lin["grad"] - (wmat.T @ y).T.ravel())
-    dx = direct.spd_solve(reduced, rhs).reshape(3, n).T
+    dx = direct.spd_solve(reduced, rhs, problem.order).reshape(3, n).T
     duv = -np.einsum("mij,mj->mi", d_inv, lin["g_uv"] + a[:, None] * np.einsum("mci,mc->mi", t, wmat @ dx))
     return dx, duv
 

@@ -355,6 +355,36 @@ def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
     assert float(energy(x)) < 0.05 * float(energy(x0))
 
 
+def test_metis_order_solves_the_same_system(truth, monkeypatch):
+    """The large systems' METIS order (:class:`direct.FillOrder`, forced on a small one here)
+    gives the minimum-degree order's solution, and keeps the order it found for later matrices."""
+    target, surf, faces = truth
+    from scipy.spatial import cKDTree
+
+    plan = sj.plan(CAGE_F, "loop", LEVELS)
+    problem = solve.Problem(plan=plan, cage_faces=CAGE_F, points=target.points, normals=target.normals,
+                            tree=cKDTree(target.points), scan_index=correspond.ClosestPoints(surf, faces))
+    loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=1.0, s2t_point_weight=0.0, fairness=1e-4,
+                              fairness_of="displacement", robust="l2", robust_scale=None, max_iterations=1,
+                              tol=0.0, candidates=None)
+    x0 = _perturbed(0.08)
+    c = solve.correspondences(problem, x0, None)
+    weights = solve.row_weights(problem, x0, c, loop)
+    by_degree = direct.DirectSolver(problem)
+    x = by_degree.minimiser(c, weights)
+    monkeypatch.setattr(direct, "METIS_FROM", 0)
+    by_metis = direct.DirectSolver(problem)
+    y = by_metis.minimiser(c, weights)
+    assert by_degree.order.perm is None
+    perm = by_metis.order.perm
+    assert sorted(perm) == list(range(3 * len(x0)))
+    # each vertex's three unknowns (c * N + v) side by side
+    assert np.array_equal(perm.reshape(-1, 3) % len(x0), np.repeat(perm[::3] % len(x0), 3).reshape(-1, 3))
+    assert np.abs(x - y).max() <= 1e-9 * np.abs(x).max()
+    by_metis.minimiser(solve.correspondences(problem, y, None), weights)
+    assert by_metis.order.perm is perm
+
+
 def test_direct_fit_recovers_a_known_cage(truth, recovered):
     """...and compiles no XLA program: every step of the default fit runs on the host, so a scan
     of any new size costs no compilation."""
