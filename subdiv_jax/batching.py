@@ -16,17 +16,16 @@ zero-padded cages ``[B, V_in, C]`` to ``[B, V_out, C]``, and ``jax.vmap`` over i
 
 from __future__ import annotations
 
-from functools import partial
+import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.sparse as sp
 
 from . import limit as limit_rules
 from .errors import OptionError
-from .plan import LevelMap, ParameterMap, Plan
-from .plan_info import PlanInfo
+from .level_maps import HostTerm, LevelMap, ParameterMap, padded
+from .plan import Plan
 from .stencil import Stencil, layout
 
 
@@ -44,8 +43,8 @@ def bucketed(plan: Plan) -> Plan:
     info = plan._host("bucketing")
     sizes = [bucket_size(n) for n in info.n_vertices]
     rows = [bucket_size(f.n_faces) for f in info.faces]
-    term_rows = {(lv, k): bucket_size(m.shape[0]) for lv, (_, terms) in enumerate(info.host_levels)
-                 for k, (_, m, _) in enumerate(terms)}
+    term_rows = {(lv, k): bucket_size(t.matrix.shape[0]) for lv, (_, terms) in enumerate(info.host_levels)
+                 for k, t in enumerate(terms)}
     return _repack(plan, sizes, rows, term_rows, layouts=None)
 
 
@@ -68,16 +67,16 @@ def stack_plans(plans: list[Plan]) -> Plan:
 
     for i, info in enumerate(infos[1:], 1):
         same = build(info, plans[i]) == build(first, plans[0])
-        if not same or (plans[i].limit_maps is None) != (plans[0].limit_maps is None):
+        if not same or _limit_kind(plans[i]) != _limit_kind(plans[0]):
             raise OptionError(f"plan {i} differs from plan 0 in scheme, levels, options, dtype or parameters: "
                               "only plans built alike can be stacked")
     sizes = [max(v) for v in zip(*(info.n_vertices for info in infos))]
-    rows = [max(f) for f in zip(*([g.n_faces for g in info.faces] for info in infos))]
+    rows = [max(f) for f in zip(*([int(n) for n in np.asarray(p.counts)[:, 1]] for p in plans))]
     term_rows = {}
-    for info in infos:
-        for lv, (_, terms) in enumerate(info.host_levels):
-            for k, (_, m, _) in enumerate(terms):
-                term_rows[(lv, k)] = max(term_rows.get((lv, k), 0), m.shape[0])
+    for p in plans:
+        for lv, (_, terms) in enumerate(p._host_levels()):
+            for k, t in enumerate(terms):
+                term_rows[(lv, k)] = max(term_rows.get((lv, k), 0), t.matrix.shape[0])
     # Padding first, then the widest layout of every table across the plans.
     mats = [_matrices(p, sizes, term_rows) for p in plans]
     layouts = {}
@@ -97,7 +96,8 @@ def stack_plans(plans: list[Plan]) -> Plan:
     return Plan(
         level_maps=stacked.level_maps, composed=None, params=stacked.params, face_levels=stacked.face_levels,
         counts=stacked.counts,
-        info=_info(info, info.n_vertices, host_levels=None, batch=len(plans), report=[i.report for i in infos]),
+        info=dataclasses.replace(info, faces=None, host_levels=None, limit=None, batch=len(plans),
+                                 report=[i.report for i in infos]),
         limit_maps=stacked.limit_maps, param_bounds=stacked.param_bounds,
     )
 
@@ -114,10 +114,9 @@ def _with_params(plan: Plan, name: str, n: int) -> Plan:
     return Plan(plan.level_maps, plan.composed, params, plan.face_levels, plan.counts, plan.info, plan.limit_maps, bounds)
 
 
-def _padded(m: sp.csr_matrix, rows: int, cols: int) -> sp.csr_matrix:
-    m = sp.csr_matrix(m)
-    indptr = np.concatenate([m.indptr, np.full(rows - m.shape[0], m.indptr[-1])])
-    return sp.csr_matrix((m.data, m.indices, indptr), shape=(rows, cols))
+def _limit_kind(plan: Plan) -> tuple[bool, bool]:
+    """Whether ``plan`` has limit stencils, and a limit position among them."""
+    return plan.limit_maps is not None, plan.limit_maps is not None and plan.limit_maps.position is not None
 
 
 def _matrices(plan: Plan, sizes: list[int], term_rows: dict) -> dict:
@@ -126,17 +125,17 @@ def _matrices(plan: Plan, sizes: list[int], term_rows: dict) -> dict:
     if plan.composed is not None:
         raise OptionError("bucketed and stacked plans need evaluation='levels'")
     out = {}
-    for level, (base, terms) in enumerate(info.host_levels):
-        out[("base", level)] = _padded(base, sizes[level + 1], sizes[level])
-        for k, (_, m, _) in enumerate(terms):
-            out[("term", level, k)] = _padded(m, term_rows[(level, k)], sizes[level])
-    if plan.limit_maps is not None:
-        masks = info.limit_masks()
+    for level, (base, terms) in enumerate(plan._host_levels()):
+        out[("base", level)] = padded(base, sizes[level + 1], sizes[level])
+        for k, t in enumerate(terms):
+            out[("term", level, k)] = padded(t.matrix, term_rows[(level, k)], sizes[level])
+    if plan.limit_maps is not None:  # the masks the plan holds
+        masks = info.limit if info.limit is not None else limit_rules.masks_from_stencils(plan.limit_maps)
         n = sizes[-1]
         for name in ("position", "tangent1", "tangent2"):
             m = getattr(masks, name)
             if m is not None and (name != "position" or plan.limit_maps.position is not None):
-                out[("limit", name)] = _padded(m, n, n)
+                out[("limit", name)] = padded(m, n, n)
     return out
 
 
@@ -154,7 +153,7 @@ def _repack(plan: Plan, sizes: list[int], rows: list[int], term_rows: dict, layo
         LevelMap(
             base=stencil(("base", level)),
             terms=tuple(
-                ParameterMap(stencil=stencil(("term", level, k)), name=term.name,
+                ParameterMap(stencil=stencil(("term", level, k)), name=term.name, rows=term.rows,
                              index=jnp.pad(term.index, (0, term_rows[(level, k)] - term.index.shape[0])))
                 for k, term in enumerate(plan.level_maps[level].terms)
             ),
@@ -169,12 +168,16 @@ def _repack(plan: Plan, sizes: list[int], rows: list[int], term_rows: dict, layo
             tangent2=stencil(("limit", "tangent2")) if ("limit", "tangent2") in mats else None,
             tangent_error=plan.limit_maps.tangent_error,
         )
-    faces = tuple(_padded_faces(f.as_array(), r) for f, r in zip(info.faces, rows))
-    host_levels = [(mats[("base", lv)], [(t[0], mats[("term", lv, k)], t[2]) for k, t in enumerate(terms)])
-                   for lv, (_, terms) in enumerate(info.host_levels)]
+    faces = tuple(_padded_faces(plan._host_faces(lv).as_array(), r) for lv, r in enumerate(rows))
+    host_levels = [(mats[("base", lv)], [HostTerm(t.name, mats[("term", lv, k)], t.index, t.rows)
+                                         for k, t in enumerate(terms)])
+                   for lv, (_, terms) in enumerate(plan._host_levels())]
+    limit = None if info.limit is None else limit_rules.padded_masks(info.limit, sizes[-1])
     return Plan(
         level_maps=level_maps, composed=None, params=plan.params, face_levels=faces, counts=plan.counts,
-        info=_info(info, sizes, host_levels=host_levels), limit_maps=limit_maps, param_bounds=plan.param_bounds,
+        info=dataclasses.replace(info, options=dict(info.options, bucket=True), n_vertices=tuple(sizes),
+                                 host_levels=host_levels, limit=limit),
+        limit_maps=limit_maps, param_bounds=plan.param_bounds,
     )
 
 
@@ -182,24 +185,3 @@ def _padded_faces(faces: np.ndarray, rows: int):
     out = np.full((rows, faces.shape[1]), -1, dtype=np.int32)
     out[: len(faces)] = faces
     return jnp.asarray(out)
-
-
-def _info(info: PlanInfo, sizes, *, host_levels, batch=None, report=None) -> PlanInfo:
-    n = sizes[-1]
-    source = None if info.limit is not None else partial(_padded_limit, info, n)
-    return PlanInfo(
-        scheme=info.scheme, levels=info.levels, options=dict(info.options, bucket=True), faces=info.faces,
-        host_levels=host_levels, report=info.report if report is None else report, evaluation=info.evaluation,
-        dtype=info.dtype,
-        n_vertices=sizes, limit_positions=info.key[3], tags=info.tags,
-        limit=None if info.limit is None else _padded_masks(info.limit, n), limit_source=source, batch=batch,
-    )
-
-
-def _padded_limit(info: PlanInfo, n: int):
-    return _padded_masks(info.limit_masks(), n)
-
-
-def _padded_masks(masks, n: int):
-    pad = lambda m: None if m is None else _padded(m, n, n)  # noqa: E731
-    return limit_rules.LimitMasks(pad(masks.position), pad(masks.tangent1), pad(masks.tangent2), masks.tangent_error)

@@ -2,9 +2,9 @@
 
 ``curves.plan(n_points, scheme, levels, closed)`` builds the level maps of a curve scheme as scipy
 matrices (vectorised numpy, no per-point loops) and packs them into
-:class:`~subdiv_jax.stencil.Stencil`\\ s; the :class:`CurvePlan` applies them to points
+:class:`~subdiv_jax.level_maps.LevelMap`\\ s; the :class:`CurvePlan` applies them to points
 ``[..., N, D]`` (any dimension ``D``, batch dimensions before ``N``) under ``jit``/``grad``/``vmap``/
-``jvp``, like the surface :class:`~subdiv_jax.plan.Plan`.
+``jvp`` by the surface :class:`~subdiv_jax.plan.Plan`'s machinery (:mod:`subdiv_jax.level_maps`).
 
 Schemes (``p`` the points of one level, ``q`` those of the next; indices wrap for closed curves):
 
@@ -70,7 +70,7 @@ added to the odd rows), and ``plan(points, tension=jnp.array([w]))`` is differen
 
 from __future__ import annotations
 
-from functools import reduce
+from dataclasses import dataclass
 
 import equinox as eqx
 import jax
@@ -80,6 +80,7 @@ import scipy.sparse as sp
 from jaxtyping import Array, Float
 
 from .errors import EmptyMeshError, OptionError, VertexCountError
+from .level_maps import HostLevels, HostTerm, LevelMap, apply, compose, csr, host_maps, packed_level
 from .mesh import check_vertices
 from .parameters import override_parameters
 from .stencil import Stencil, weight_dtype
@@ -103,10 +104,7 @@ def count(scheme: str, n: int, closed: bool) -> int:
 
 def _coo(parts, shape) -> sp.csr_matrix:
     rows, cols, weights = (np.concatenate(x) for x in zip(*parts))
-    m = sp.csr_matrix((weights.astype(np.float64), (rows, cols)), shape=shape)
-    m.sum_duplicates()
-    m.eliminate_zeros()
-    return m
+    return csr(rows, cols, weights.astype(np.float64), shape)
 
 
 def _entries(rows, cols, weight):
@@ -197,33 +195,30 @@ def level_matrices(scheme: str, n: int, closed: bool) -> tuple[sp.csr_matrix, sp
 # ---------------------------------------------------------------- device plan
 
 
-class CurveLevel(eqx.Module):
-    """One level: ``q = base p``, plus ``w (tension p)`` on the odd rows for a learnable tension."""
-
-    base: Stencil
-    tension: Stencil | None
-
-    def __call__(self, x: Array, params: dict[str, Array]) -> Array:
-        y = self.base(x)
-        if self.tension is None:
-            return y
-        w = params["tension"][0].astype(x.dtype)
-        return y.at[1::2].add(w * self.tension(x))
-
-
+@dataclass(frozen=True, eq=False)
 class CurveInfo:
-    """Static, host-side description of a curve plan. Equal infos compile to the same program."""
+    """Static, host-side description of a curve plan (frozen). Equal infos compile to the same
+    program.
 
-    def __init__(self, *, scheme, levels, closed, counts, tension, learnable, evaluation, host_levels):
-        self.scheme = scheme
-        self.levels = levels
-        self.closed = closed
-        self.counts = counts  # points at levels 0..k
-        self.tension = tension  # the value baked into (or initialising) the 4-point weights
-        self.learnable = learnable
-        self.evaluation = evaluation
-        self.host_levels = host_levels  # [(A csr [n_out, n], B csr [n_out, n] (odd rows) or None)]
-        self.key = (scheme, levels, closed, learnable, evaluation, counts[0])
+    Attributes:
+        counts: points at levels ``0..k``.
+        tension: the 4-point tension baked into (or initialising) the weights, else ``None``.
+        host_levels: the levels' host matrices (:data:`~subdiv_jax.level_maps.HostLevels`; a
+            learnable tension is a term on the odd rows).
+    """
+
+    scheme: str
+    levels: int
+    closed: bool
+    counts: tuple[int, ...]
+    tension: float | None
+    learnable: bool
+    evaluation: str
+    host_levels: HostLevels
+
+    @property
+    def key(self) -> tuple:
+        return (self.scheme, self.levels, self.closed, self.learnable, self.evaluation, self.counts[0])
 
     def __eq__(self, other):
         return isinstance(other, CurveInfo) and self.key == other.key
@@ -243,7 +238,7 @@ class CurvePlan(eqx.Module):
     ``plan(points, tension=jnp.array([w]))`` differentiates with respect to it.
     """
 
-    level_maps: tuple[CurveLevel, ...]
+    level_maps: tuple[LevelMap, ...]
     composed: Stencil | None
     params: dict[str, Float[Array, " 1"]]
     info: CurveInfo = eqx.field(static=True)
@@ -256,7 +251,7 @@ class CurvePlan(eqx.Module):
             raise VertexCountError(
                 f"this curve plan takes points of shape [..., {self.n_in}, D], got shape {tuple(points.shape)}"
             )
-        return _apply(self, points, self._parameters(params))
+        return apply(self.level_maps, self.composed, points, self._parameters(params))
 
     def _parameters(self, given: dict) -> dict:
         return override_parameters(self.params, given, "curve plan")
@@ -298,22 +293,7 @@ class CurvePlan(eqx.Module):
         """The composed map from control to refined points as a scipy CSR matrix ``[N', N]``
         (with the plan's tension, or the one given for a learnable tension)."""
         values = {k: np.asarray(v, dtype=np.float64) for k, v in self._parameters(params).items()}
-        w = float(values["tension"][0]) if "tension" in values else self.info.tension
-        mats = [(a + w * b).tocsr() if b is not None else a for a, b in self.info.host_levels]
-        if not mats:
-            return sp.identity(self.n_in, format="csr")
-        return reduce(lambda acc, m: (m @ acc).tocsr(), mats[1:], mats[0])
-
-
-@jax.jit
-def _apply(plan: CurvePlan, points: Array, params: dict[str, Array]) -> Array:
-    x = jnp.moveaxis(points, -2, 0)
-    if plan.composed is not None:
-        x = plan.composed(x)
-    else:
-        for level in plan.level_maps:
-            x = level(x, params)
-    return jnp.moveaxis(x, 0, -2)
+        return compose(host_maps(self.info.host_levels, values), self.n_in)
 
 
 def plan(
@@ -376,27 +356,25 @@ def plan(
 
     dtype = weight_dtype(dtype)
     w = tension
-    counts, host_levels, device = [n_points], [], []
+    counts, host_levels = [n_points], []
     for _ in range(levels):
         n = counts[-1]
         a, b = level_matrices(scheme, n, closed)
         counts.append(a.shape[0])
-        host_levels.append((a, None if b is None else _odd_rows(b, a.shape[0])))
-        if evaluation == "levels":
-            if b is not None and learnable_tension:
-                device.append(CurveLevel(Stencil.from_scipy(a, dtype), Stencil.from_scipy(b, dtype)))
-            else:
-                full = a if b is None else (a + w * _odd_rows(b, a.shape[0])).tocsr()
-                device.append(CurveLevel(Stencil.from_scipy(full, dtype), None))
+        if b is not None and learnable_tension:  # w (B p) on the odd rows, one w for all
+            host_levels.append((a, [HostTerm("tension", b, None, (1, 2))]))
+        else:
+            host_levels.append((a if b is None else (a + w * _odd_rows(b, a.shape[0])).tocsr(), []))
     info = CurveInfo(
         scheme=scheme, levels=levels, closed=closed, counts=tuple(counts), tension=w,
         learnable=bool(learnable_tension), evaluation=evaluation, host_levels=host_levels,
     )
     params = {"tension": jnp.asarray([w], dtype=dtype)} if learnable_tension else {}
     if evaluation == "factorised" and host_levels:
-        mats = [a if b is None else (a + w * b).tocsr() for a, b in host_levels]
-        return CurvePlan(level_maps=(), composed=Stencil.factorised(mats, dtype=dtype), params=params, info=info)
-    return CurvePlan(level_maps=tuple(device), composed=None, params=params, info=info)
+        composed = Stencil.factorised([base for base, _ in host_levels], dtype=dtype)
+        return CurvePlan(level_maps=(), composed=composed, params=params, info=info)
+    maps = tuple(packed_level(base, terms, dtype)() for base, terms in host_levels)
+    return CurvePlan(level_maps=maps, composed=None, params=params, info=info)
 
 
 def _real_number(value, name: str) -> float:

@@ -5,10 +5,10 @@ mask, so the plan gives the points of the limit surface at the level-``k`` verti
 the limit points of the control vertices). ``plan.tangents(cage)`` gives the two limit tangents
 ``(t1, t2)`` there and ``plan.normals(cage)`` the unit normal ``t1 x t2 / |t1 x t2|``; all three are
 linear maps of the cage (the normal a smooth function of it), so ``jit``, ``grad`` and ``vmap``
-apply. A plan built without ``limit=True`` still answers ``tangents``/``normals``: the tangent masks
-are applied to its refined vertices, so they are the tangents of the limit surface at the limit
-points of those vertices (a plan without ``limit`` compiles them on its first call; see
-:meth:`subdiv_jax.plan.Plan.tangents`).
+apply. ``sj.plan(faces, scheme, levels, tangents=True)`` keeps the refined positions and builds
+only the tangent masks, applied to its refined vertices: the tangents of the limit surface at the
+limit points of those vertices (``plan.with_tangent_masks()`` gives the same plan from one built
+without them; see :meth:`subdiv_jax.plan.Plan.tangents`).
 
 Masks (OpenSubdiv 3.6, ``sdc/loopScheme.h`` and ``sdc/catmarkScheme.h``; docs/formulas.md §2,
 checked again against the sources). ``n`` is the valence, ``e_i`` the neighbours in the
@@ -86,6 +86,7 @@ from jaxtyping import Array, Float
 
 from . import creases
 from .errors import OptionError
+from .level_maps import padded
 from .schemes import SCHEMES
 from .stencil import Stencil
 from .topology import Topology
@@ -179,8 +180,24 @@ def catmark_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) -
 
 def plan_masks(plan) -> LimitMasks:
     """The limit masks of a plan's last level as host CSR matrices ``[V', V']`` (over the refined
-    vertices; compiled on the first request for a plan built without ``limit=True``)."""
-    return plan._host("the limit masks").limit_masks()
+    vertices): those built with the plan (``limit=True``, ``tangents=True``) or read back from
+    its limit stencils (a loaded plan), else built again from its inputs, on each call."""
+    return plan._limit_masks()
+
+
+def padded_masks(masks: LimitMasks, n: int) -> LimitMasks:
+    """``masks`` with zero rows and columns up to ``n`` vertices (a bucketed plan's padding)."""
+    if masks.position.shape[0] == n:
+        return masks
+    pad = lambda m: None if m is None else padded(m, n, n)  # noqa: E731
+    return LimitMasks(pad(masks.position), pad(masks.tangent1), pad(masks.tangent2), masks.tangent_error)
+
+
+def masks_from_stencils(maps: LimitStencils) -> LimitMasks:
+    """The host masks of a plan's limit stencils (in their dtype; ``position`` ``None`` where the
+    plan keeps its refined positions)."""
+    host = lambda s: None if s is None else s.to_scipy()  # noqa: E731
+    return LimitMasks(host(maps.position), host(maps.tangent1), host(maps.tangent2), maps.tangent_error)
 
 
 def unit_normals(t1: Float[Array, "*b 3"], t2: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:

@@ -14,14 +14,16 @@ Two evaluations of a ``k``-level plan:
   the level maps, as OpenSubdiv's factorised stencil tables).
 
 ``limit=True`` applies the limit-position masks of :mod:`subdiv_jax.limit` after the last level;
-``plan.tangents`` and ``plan.normals`` apply its tangent masks to the refined vertices.
+``plan.tangents`` and ``plan.normals`` apply its tangent masks to the refined vertices, built with
+the plan (``limit=True`` or ``tangents=True``) or by :meth:`Plan.with_tangent_masks`: masks are
+leaves, the plan is plain data, no call redoes host work.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from concurrent.futures import ThreadPoolExecutor
-from functools import partial, reduce
 
 import equinox as eqx
 import jax
@@ -33,9 +35,10 @@ from jaxtyping import Array, Float, Int
 from . import creases as crease_rules
 from . import limit as limit_rules
 from .errors import NonFiniteError, NonManifoldVertexWarning, OptionError, PrecisionWarning, VertexCountError
+from .level_maps import HostTerm, LevelMap, compose, csr, host_levels_of, host_maps, packed_level, refine, working
 from .mesh import Faces, as_faces, require_arity
 from .parameters import checked_bounds, override_parameters, sharpness_bounds
-from .plan_info import PlanInfo, last_level_limit
+from .plan_info import PlanInfo, masks_from_inputs
 from .schemes import SCHEMES, named
 from .schemes.base import Scheme
 from .stencil import Stencil, weight_dtype
@@ -48,39 +51,14 @@ SHARPNESS_SCHEMES = tuple(name for name, cls in SCHEMES.items() if cls.LEARNABLE
 EVALUATIONS = ("levels", "factorised")
 
 
-class ParameterMap(eqx.Module):
-    """``table[index] * (stencil x)``, added to the first ``stencil.n_out`` rows of a level."""
-
-    stencil: Stencil
-    index: Int[Array, " rows"]
-    name: str = eqx.field(static=True)
-
-    def __call__(self, x: Array, table: Array) -> Array:
-        scale = table[self.index].astype(x.dtype)
-        return scale.reshape(scale.shape + (1,) * (x.ndim - 1)) * self.stencil(x)
-
-
-class LevelMap(eqx.Module):
-    """One level: ``y = base x``, plus the terms of learnable parameters on the first rows."""
-
-    base: Stencil
-    terms: tuple[ParameterMap, ...]
-
-    def __call__(self, x: Array, params: dict[str, Array]) -> Array:
-        y = self.base(x)
-        for term in self.terms:
-            n = term.stencil.n_out
-            y = jnp.concatenate([y[:n] + term(x, params[term.name]), y[n:]], axis=0)
-        return y
-
-
 class Plan(eqx.Module):
     """A subdivision operator from control vertices ``[..., V, C]`` to refined ``[..., V', C]``.
 
     Call it on a cage: ``plan(cage)``. A scheme's learnable parameters (``learnable_beta=True``
     for Loop) live in ``plan.params``; ``plan(cage, beta=table)`` differentiates with respect to
     them. A plan built with ``limit=True`` gives limit positions; ``plan.tangents(cage)`` and
-    ``plan.normals(cage)`` give the limit tangents and normals of any plan.
+    ``plan.normals(cage)`` give the limit tangents and normals of a plan with tangent masks
+    (``limit=True``, ``tangents=True`` or :meth:`with_tangent_masks`).
     """
 
     level_maps: tuple[LevelMap, ...]
@@ -95,13 +73,20 @@ class Plan(eqx.Module):
     def __call__(
         self, cage: Float[Array, "*batch vertices channels"], **params: Array
     ) -> Float[Array, "*batch refined channels"]:
-        if self.counts.ndim == 3:  # a stack of plans (not under vmap): one mesh per leading index
-            cage = self._cage(cage)
-            if cage.shape[0] != self.info.batch:
-                raise VertexCountError(f"this stack of {self.info.batch} plans takes cages [{self.info.batch}, ..., "
-                                       f"{self.n_in}, C], got shape {tuple(cage.shape)}")
-            return jax.vmap(_apply)(self, cage, self._parameters(params))
+        if self._stacked():
+            return jax.vmap(_apply)(self, self._stack_cage(cage), self._parameters(params))
         return _apply(self, self._cage(cage), self._parameters(params))
+
+    def _stacked(self) -> bool:
+        """A stack of plans (not under vmap): one mesh per leading index."""
+        return self.counts.ndim == 3
+
+    def _stack_cage(self, cage) -> Array:
+        cage = self._cage(cage)
+        if cage.shape[0] != self.info.batch:
+            raise VertexCountError(f"this stack of {self.info.batch} plans takes cages [{self.info.batch}, ..., "
+                                   f"{self.n_in}, C], got shape {tuple(cage.shape)}")
+        return cage
 
     def __reduce__(self):
         # A pickled plan is its plan file (device arrays and a JSON description): small, no code.
@@ -118,15 +103,16 @@ class Plan(eqx.Module):
         masks of :mod:`subdiv_jax.limit` applied to the refined vertices, with or without
         ``limit=True``). Unnormalised; ``t1 x t2`` points to the side the faces are oriented to.
 
-        A plan built without ``limit=True`` compiles the tangent masks on its first call (the
-        plan's host work once more) and keeps them on the host; such a plan cannot itself be a
-        traced argument of ``jax.jit``/``vmap`` here: build it with ``limit=True`` or take
-        :meth:`with_tangent_masks`, whose masks are leaves of the plan.
+        The masks are leaves of the plan, built with it (``sj.plan(..., tangents=True)`` or
+        ``limit=True``) or by :meth:`with_tangent_masks`; a plan without them refuses (it would
+        redo its host work on every call).
 
         Raises:
-            OptionError: the scheme has no tangent masks (the message says why).
+            OptionError: the plan has no tangent masks, or the scheme has none (the message says why).
         """
         maps = self._tangent_maps()
+        if self._stacked():
+            return jax.vmap(_apply_tangents)(self, maps, self._stack_cage(cage), self._parameters(params))
         return _apply_tangents(self, maps, self._cage(cage), self._parameters(params))
 
     def normals(
@@ -138,13 +124,19 @@ class Plan(eqx.Module):
         return limit_rules.unit_normals(t1, t2)
 
     def with_tangent_masks(self) -> "Plan":
-        """This plan with its tangent masks as device leaves (outputs unchanged), for
-        ``plan.tangents``/``plan.normals`` on a plan that is a traced argument of ``jax.jit``."""
+        """This plan with its tangent masks as device leaves (outputs unchanged; the plan itself if
+        it has them): what ``sj.plan(..., tangents=True)`` builds, from a plan built without them
+        (the masks are built from its inputs: its host work once more). Call it once, outside
+        ``jax.jit``, and keep the plan it returns."""
         if self.limit_maps is not None:
             return self
-        masks = limit_rules.LimitStencils.from_masks(self.info.limit_masks(), self._dtype(), position=False)
-        return Plan(self.level_maps, self.composed, self.params, self.face_levels, self.counts, self.info, masks,
-                    self.param_bounds)
+        info = self._host("plan.with_tangent_masks()")
+        if info.batch is not None:
+            raise OptionError("plan.with_tangent_masks() of a stack of plans: stack plans built with tangents=True")
+        masks = self._limit_masks()
+        maps = limit_rules.LimitStencils.from_masks(masks, self._dtype(), position=False)
+        return Plan(self.level_maps, self.composed, self.params, self.face_levels, self.counts,
+                    dataclasses.replace(info, limit=masks), maps, self.param_bounds)
 
     def _traced(self) -> bool:
         return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(self))
@@ -162,15 +154,38 @@ class Plan(eqx.Module):
     def _tangent_maps(self) -> limit_rules.LimitStencils:
         maps = self.limit_maps
         if maps is None:
-            if self._traced():
-                raise OptionError(
-                    "plan.tangents/plan.normals on a traced plan need its tangent masks as leaves: "
-                    "build it with limit=True or use plan.with_tangent_masks() before jit/vmap"
-                )
-            maps = limit_rules.LimitStencils.from_masks(self.info.limit_masks(), self._dtype(), position=False)
+            raise OptionError(
+                "plan.tangents/plan.normals need the plan's tangent masks: build it with "
+                "sj.plan(..., tangents=True) (or limit=True), or take plan.with_tangent_masks() once, outside jit"
+            )
         if maps.tangent1 is None:
             raise OptionError(f"no limit tangents: {maps.tangent_error}")
         return maps
+
+    def _limit_masks(self) -> limit_rules.LimitMasks:
+        """The last level's host limit masks: those built with the plan, a loaded ``limit=True``
+        plan's read back from its stencils, else built from the plan's inputs (host work, each call)."""
+        info = self._host("the limit masks")
+        if info.batch is not None:
+            raise OptionError("the limit masks of a stack of plans: take them from the plans that were stacked")
+        if info.limit is not None:
+            return info.limit
+        if self.limit_maps is not None and self.limit_maps.position is not None:
+            return limit_rules.masks_from_stencils(self.limit_maps)
+        return masks_from_inputs(info, self._host_faces(0))
+
+    def _host_faces(self, level: int) -> Faces:
+        """Host faces of a level: the plan's own, or read from its leaves (a loaded plan)."""
+        info = self._host("the host faces")
+        if info.faces is not None:
+            return info.faces[level]
+        return as_faces(self.faces_at(level), int(self.counts[level, 0]))
+
+    def _host_levels(self) -> list:
+        """Host matrices of the levels (:data:`~subdiv_jax.level_maps.HostLevels`): the plan's
+        own, or read back from its tables (a loaded or stacked plan)."""
+        info = self._host("the host matrices")
+        return info.host_levels if info.host_levels is not None else host_levels_of(self.level_maps, self.composed)
 
     def _dtype(self):
         return self.info.dtype
@@ -267,24 +282,14 @@ class Plan(eqx.Module):
         if info.batch is not None:
             raise OptionError("plan.matrix() of a stack of plans: take it from the plans that were stacked")
         values = {k: np.asarray(v, dtype=np.float64) for k, v in self._parameters(params).items()}
-        mats = []
-        for base, terms in info.host_levels:
-            for name, matrix, index in terms:
-                scaled = sp.diags(values[name][index]) @ matrix
-                pad = sp.csr_matrix((base.shape[0] - matrix.shape[0], base.shape[1]))
-                base = base + sp.vstack([scaled, pad])
-            mats.append(base.tocsr())
+        mats = host_maps(self._host_levels(), values)
         if self.limit_maps is not None and self.limit_maps.position is not None:
-            mats.append(info.limit_masks().position)
-        return _compose(mats) if mats else sp.identity(self.n_in, format="csr")
+            mats.append(self._limit_masks().position)
+        return compose(mats, self.n_in)
 
 
 def _refine(plan: Plan, x: Array, params: dict[str, Array]) -> Array:
-    if plan.composed is not None:
-        return plan.composed(x)
-    for level in plan.level_maps:
-        x = level(x, params)
-    return x
+    return refine(plan.level_maps, plan.composed, x, params)
 
 
 def check_finite(cage) -> None:
@@ -316,14 +321,9 @@ def finite_checked(cage: Array) -> Array:
     return eqx.error_if(cage, ~jnp.all(jnp.isfinite(cage)), "the cage has NaN or infinite coordinates")
 
 
-def _working(cage: Array) -> Array:
-    """Vertex-major ``cage`` in at least float32 (narrower cages are accumulated in float32)."""
-    return jnp.moveaxis(cage, -2, 0).astype(jnp.promote_types(cage.dtype, jnp.float32))
-
-
 @jax.jit
 def _apply(plan: Plan, cage: Array, params: dict[str, Array]) -> Array:
-    x = _refine(plan, _working(cage), params)
+    x = _refine(plan, working(cage), params)
     if plan.limit_maps is not None and plan.limit_maps.position is not None:
         x = plan.limit_maps.position(x)
     return jnp.moveaxis(x, 0, -2).astype(cage.dtype)
@@ -331,7 +331,7 @@ def _apply(plan: Plan, cage: Array, params: dict[str, Array]) -> Array:
 
 @jax.jit
 def _apply_tangents(plan: Plan, maps: limit_rules.LimitStencils, cage: Array, params: dict[str, Array]):
-    x = _refine(plan, _working(cage), params)
+    x = _refine(plan, working(cage), params)
     return tuple(jnp.moveaxis(m(x), 0, -2).astype(cage.dtype) for m in (maps.tangent1, maps.tangent2))
 
 
@@ -350,6 +350,7 @@ def plan(
     learnable_sharpness: bool = False,
     evaluation: str = "levels",
     limit: bool = False,
+    tangents: bool = False,
     bucket: bool = False,
     dtype=None,
     **scheme_options,
@@ -384,6 +385,9 @@ def plan(
         limit: give the limit positions of the level-``k`` vertices (the limit masks of
             :mod:`subdiv_jax.limit` after the last level; ``levels=0``: the limit points of the
             control vertices). Loop, Catmull-Clark and interpolating schemes.
+        tangents: build the tangent masks too (leaves of the plan), for ``plan.tangents`` and
+            ``plan.normals`` of the refined vertices (``limit=True`` builds them as well). Loop and
+            Catmull-Clark, learnable parameters allowed (the masks do not depend on them).
         dtype: weight dtype (default float32, float64 when ``jax_enable_x64`` is on).
         **scheme_options: the scheme's own options, e.g. Loop's ``beta="loop" | "warren"`` (or a
             number, or a per-valence table) and ``learnable_beta=True`` (or ``"per_vertex"``).
@@ -404,6 +408,8 @@ def plan(
         raise OptionError(f"crease_method must be one of {crease_rules.CREASE_METHODS}, got {crease_method!r}")
     if not isinstance(limit, (bool, np.bool_)):
         raise OptionError(f"limit must be True or False, got {limit!r}")
+    if not isinstance(tangents, (bool, np.bool_)):
+        raise OptionError(f"tangents must be True or False, got {tangents!r}")
     try:
         rules = SCHEMES[scheme](**scheme_options)
     except TypeError as e:
@@ -435,6 +441,10 @@ def plan(
         )
     if limit:
         limit_rules.check_scheme(rules, learnable=bool(parameters))
+    if tangents:
+        limit_rules.check_scheme(rules, learnable=False)
+        if rules.INTERPOLATING is not None:
+            raise OptionError(f"tangents=True: no limit tangents: {rules.NAME}: {rules.INTERPOLATING}")
     sharp, report = crease_rules.initial_sharpness(
         topo,
         boundary=boundary,
@@ -463,7 +473,7 @@ def plan(
         built = _refine_levels(
             rules, topo, sharp, base_faces, report, packer, parameters,
             scheme=scheme, levels=int(levels), options=options, evaluation=evaluation, dtype=dtype,
-            limit=bool(limit), tags=tags, given_tags=dict(
+            limit=bool(limit), tangents=bool(tangents), tags=tags, given_tags=dict(
                 creases=creases, crease_sharpness=crease_sharpness, corners=corners, corner_sharpness=corner_sharpness
             ),
         )
@@ -492,36 +502,31 @@ def check_output_size(n_faces: int, levels: int) -> None:
 
 
 def _refine_levels(rules, topo, sharp, base_faces, report, packer, parameters, *, scheme, levels,
-                   options, evaluation, dtype, limit=False, tags=None, given_tags=None) -> Plan:
+                   options, evaluation, dtype, limit=False, tangents=False, tags=None, given_tags=None) -> Plan:
     """Run the scheme level by level and pack the stencils (the host half of :func:`plan`)."""
     all_faces: list[Faces] = [base_faces]
     host_levels = []
     pending = []
-    base_sharp = sharp
+    masks = limit or tangents
     for level in range(levels):
         step = rules.refine(topo, sharp, level)
         n_child = step.faces.n_vertices
-        base = _csr(step.rows, step.cols, step.weights, (n_child, topo.n_vertices))
+        base = csr(step.rows, step.cols, step.weights, (n_child, topo.n_vertices))
         terms = []
         for term in step.terms:
             n = int(term.index.shape[0])
-            terms.append((term.name, _csr(term.rows, term.cols, term.weights, (n, topo.n_vertices)), term.index))
+            terms.append(HostTerm(term.name, csr(term.rows, term.cols, term.weights, (n, topo.n_vertices)), term.index))
         if tags is not None:
             found, base = crease_rules.sharpness_terms(
                 lambda nudged: rules.refine(topo, nudged, level), topo, sharp, tags,
                 parameters["crease_sharpness"], base,
             )
-            terms += [("crease_sharpness", m, idx) for m, idx in found]
+            terms += [HostTerm("crease_sharpness", m, idx) for m, idx in found]
         host_levels.append((base, terms))
         if evaluation == "levels":
-            pending.append(
-                (
-                    Stencil.from_scipy_async(base, packer, dtype=dtype),
-                    [(name, Stencil.from_scipy_async(m, packer, dtype=dtype), idx) for name, m, idx in terms],
-                )
-            )
+            pending.append(packed_level(base, terms, dtype, packer))
         all_faces.append(step.faces)
-        if level + 1 < levels or limit:  # the last level's topology only for its limit masks
+        if level + 1 < levels or masks:  # the last level's topology only for its limit masks
             child = step.child_topology()
             sharp = step.child_sharpness(child, sharp.method)
             if tags is not None:
@@ -531,48 +536,27 @@ def _refine_levels(rules, topo, sharp, base_faces, report, packer, parameters, *
         scheme=scheme,
         levels=levels,
         options=options,
-        faces=all_faces,
-        n_vertices=[f.n_vertices for f in all_faces],
+        faces=tuple(all_faces),
+        n_vertices=tuple(f.n_vertices for f in all_faces),
         limit_positions=limit,
         host_levels=host_levels,
         report=report,
         evaluation=evaluation,
         dtype=dtype,
         tags={k: None if v is None else np.asarray(v) for k, v in (given_tags or {}).items()},
-        limit=limit_rules.limit_masks(rules, topo, sharp, levels) if limit else None,
-        limit_source=None if limit else partial(last_level_limit, rules, base_faces, base_sharp, levels),
+        limit=limit_rules.limit_masks(rules, topo, sharp, levels) if masks else None,
     )
-    limit_maps = limit_rules.LimitStencils.from_masks(info.limit, dtype) if limit else None
+    limit_maps = limit_rules.LimitStencils.from_masks(info.limit, dtype, position=limit) if masks else None
     face_levels = tuple(jnp.asarray(f.as_array(), dtype=jnp.int32) for f in all_faces)
     counts = jnp.asarray([(f.n_vertices, f.n_faces) for f in all_faces], dtype=jnp.int32)
     if evaluation == "factorised" and host_levels:
         composed = Stencil.factorised([b for b, _ in host_levels], dtype=dtype)
         return Plan(level_maps=(), composed=composed, params={}, face_levels=face_levels, counts=counts, info=info,
                     limit_maps=limit_maps)
-    maps = tuple(
-        LevelMap(
-            base=base(),
-            terms=tuple(
-                ParameterMap(stencil=st(), index=jnp.asarray(idx, dtype=jnp.int32), name=name)
-                for name, st, idx in terms
-            ),
-        )
-        for base, terms in pending
-    )
+    maps = tuple(made() for made in pending)
     params = {name: jnp.asarray(table, dtype=dtype) for name, table in parameters.items()}
     bounds = {}
     if "crease_sharpness" in parameters:
         bounds["crease_sharpness"] = jnp.asarray(sharpness_bounds(parameters["crease_sharpness"], levels))
     return Plan(level_maps=maps, composed=None, params=params, face_levels=face_levels, counts=counts, info=info,
                 limit_maps=limit_maps, param_bounds=bounds)
-
-
-def _csr(rows, cols, weights, shape) -> sp.csr_matrix:
-    m = sp.csr_matrix((weights, (rows, cols)), shape=shape)
-    m.sum_duplicates()
-    m.eliminate_zeros()
-    return m
-
-
-def _compose(mats: list[sp.csr_matrix]) -> sp.csr_matrix:
-    return reduce(lambda acc, m: (m @ acc).tocsr(), mats[1:], mats[0])

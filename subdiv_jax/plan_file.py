@@ -10,10 +10,10 @@ The file is an uncompressed numpy ``.npz`` archive with no pickled objects (it l
   levels, options, dtype, vertex counts of every level, the crease and corner tags as given and
   the report. Format version :data:`FORMAT`.
 
-Loading rebuilds the plan from these without redoing its host work: the host matrices behind
-``plan.matrix()`` are read back from the tables (in the plan's dtype), limit masks from the plan's
-own limit stencils; the tangent masks of a plan built without ``limit=True`` are compiled from the
-stored inputs on the first ``plan.tangents`` call, as for a new plan.
+Loading rebuilds the plan from these without redoing its host work: the host faces, the matrices
+behind ``plan.matrix()`` (in the plan's dtype) and the limit masks are what the plan's leaves hold,
+read from them when asked for (:class:`~subdiv_jax.plan_info.PlanInfo` holds none of them); tangent
+masks saved with a plan (``limit=True``, ``tangents=True``) are leaves like the others.
 """
 
 from __future__ import annotations
@@ -25,20 +25,16 @@ import os
 import re
 import struct
 import zipfile
-from functools import partial
 
 import jax
 import numpy as np
 
-from . import creases as crease_rules
 from . import limit as limit_rules
 from .errors import MeshFileError, OptionError
-from .mesh import as_faces
-from .plan import LevelMap, ParameterMap, Plan
-from .plan_info import PlanInfo, last_level_limit
-from .schemes import SCHEMES
+from .level_maps import LevelMap, ParameterMap
+from .plan import Plan
+from .plan_info import PlanInfo
 from .stencil import Stencil, Table
-from .topology import build_topology
 
 #: Version of the file layout written by :func:`save_plan`.
 FORMAT = 1
@@ -78,10 +74,7 @@ def load_plan(file) -> Plan:
         raise MeshFileError(f"{file}: plan file format {structure.get('format')!r}, this version reads {FORMAT}")
     # waited for: the copies read views of the memory-mapped file, which closes when they go
     device = dict(zip(arrays, jax.block_until_ready(jax.device_put(list(arrays.values())))))
-    info = _decode_info(structure["info"], structure["plan"], arrays, device)
-    plan = _decode(structure["plan"], device, info)
-    _restore_host(info, plan)
-    return plan
+    return _decode(structure["plan"], device, _decode_info(structure["info"]))
 
 
 def _members(file) -> dict[str, np.ndarray]:
@@ -89,7 +82,7 @@ def _members(file) -> dict[str, np.ndarray]:
     path): every member is stored uncompressed, so each array lies at a known offset and is read
     without ``np.load``'s chunked copies, CRC checks and header evaluation (most of a load's
     time; ``benchmarks/README.md``). The views live only while the plan is decoded: its device
-    arrays are copies, its host faces are read back from them. Other archives (compressed ones)
+    arrays are copies. Other archives (compressed ones)
     are read by ``np.load``."""
     if isinstance(file, (str, os.PathLike)):
         with open(file, "rb") as fh:
@@ -215,68 +208,16 @@ def _encode_info(info: PlanInfo) -> dict:
     }
 
 
-def _decode_info(meta: dict, plan_node: dict, arrays: dict, device: dict) -> PlanInfo:
-    """The plan's :class:`PlanInfo`; its host faces are read back from the device leaves when
-    first asked for (``arrays``, views of the file, live only while the plan is decoded)."""
-    face_nodes = plan_node["fields"]["face_levels"]["tuple"]
-    counts = meta["n_vertices"]
-    real = np.array(arrays[f"leaf_{plan_node['fields']['counts']['array']}"])  # [levels + 1, (vertices, faces)]
-    leaves = [device[f"leaf_{n['array']}"] for n in face_nodes]
-    faces = partial(_host_faces, leaves, real[:, 1], counts)
+def _decode_info(meta: dict) -> PlanInfo:
+    """The plan's :class:`PlanInfo` (no host faces, matrices or masks: the leaves hold them)."""
     return PlanInfo(
         scheme=meta["scheme"],
         levels=meta["levels"],
         options=_restored(meta["options"]),
-        faces=faces,
-        n_vertices=counts,
-        host_levels=None,  # read back from the tables, see _restore_host
+        n_vertices=tuple(meta["n_vertices"]),
         report=_restored(meta["report"]),
         evaluation=meta["evaluation"],
         dtype=np.dtype(meta["dtype"]),
         tags=_restored(meta["tags"]),
         limit_positions=meta["limit"],
     )
-
-
-def _host_faces(leaves: list, n_faces, counts: list) -> list:
-    return [as_faces(np.asarray(a)[:f], n) for a, f, n in zip(leaves, n_faces, counts)]
-
-
-def _restore_host(info: PlanInfo, plan: Plan) -> None:
-    """Point the loaded info's host matrices and limit masks at the plan's own device data (read
-    on first use, so loading does no host work)."""
-    info._host_levels = partial(_host_levels, plan)
-    if info.key[3]:  # built with limit=True: the masks are the plan's limit stencils
-        info._limit_source = partial(_limit_from_stencils, plan.limit_maps)
-    else:
-        info._limit_source = partial(_limit_from_inputs, info)
-
-
-def _host_levels(plan: Plan) -> list:
-    if plan.composed is not None:  # factorised: the backward chain holds the level transposes
-        transposes = [Stencil((b,), (b,)).to_scipy() for b in plan.composed.backward]
-        return [(t.T.tocsr(), []) for t in reversed(transposes)]
-    return [
-        (m.base.to_scipy(), [(t.name, t.stencil.to_scipy(), np.asarray(t.index)) for t in m.terms])
-        for m in plan.level_maps
-    ]
-
-
-def _limit_from_stencils(maps) -> limit_rules.LimitMasks:
-    return limit_rules.LimitMasks(
-        position=maps.position.to_scipy(),
-        tangent1=None if maps.tangent1 is None else maps.tangent1.to_scipy(),
-        tangent2=None if maps.tangent2 is None else maps.tangent2.to_scipy(),
-        tangent_error=maps.tangent_error,
-    )
-
-
-def _limit_from_inputs(info: PlanInfo):
-    """The last level's limit masks from the stored inputs (the host work of the original plan)."""
-    scheme_options = {k: v for k, v in info.options.items() if k not in ("boundary", "evaluation", "crease_method")}
-    rules = SCHEMES[info.scheme](**scheme_options)
-    topo = build_topology(info.faces[0])
-    sharp, _ = crease_rules.initial_sharpness(
-        topo, boundary=info.options["boundary"], crease_method=info.options["crease_method"], **info.tags
-    )
-    return last_level_limit(rules, info.faces[0], sharp, info.levels)

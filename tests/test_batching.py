@@ -130,12 +130,36 @@ def test_bucketed_plan_tangents_and_file(tmp_path):
     m = MESHES[2]
     b = sj.plan(np.asarray(m.faces), "loop", 1, bucket=True)
     p = sj.plan(np.asarray(m.faces), "loop", 1)
-    n = np.asarray(b.normals(_padded(m.vertices, b.n_in)))
-    np.testing.assert_allclose(n[: p.n_out], np.asarray(p.normals(m.vertices)), atol=1e-12)
+    n = np.asarray(b.with_tangent_masks().normals(_padded(m.vertices, b.n_in)))
+    np.testing.assert_allclose(n[: p.n_out], np.asarray(p.with_tangent_masks().normals(m.vertices)), atol=1e-12)
+    t = sj.plan(np.asarray(m.faces), "loop", 1, bucket=True, tangents=True)
+    np.testing.assert_array_equal(np.asarray(t.normals(_padded(m.vertices, b.n_in))), n)
     sj.save_plan(tmp_path / "b.npz", b)
     q = sj.load_plan(tmp_path / "b.npz")
     np.testing.assert_array_equal(np.asarray(q(_padded(m.vertices, b.n_in))), np.asarray(b(_padded(m.vertices, b.n_in))))
     np.testing.assert_array_equal(q.faces, p.faces)
+    # a loaded bucketed plan builds its masks from its own faces (the mesh's counts, not the padded ones)
+    np.testing.assert_array_equal(np.asarray(q.with_tangent_masks().normals(_padded(m.vertices, b.n_in))), n)
+
+
+def test_stacked_plans_give_each_plans_tangents(tmp_path):
+    """A stack of plans with tangent masks (one of them loaded from a file) gives every plan's
+    tangents; plans with and without limit positions do not stack; a stack builds no masks."""
+    plans = [sj.plan(np.asarray(mm.faces), "loop", 1, tangents=True) for mm in MESHES[:2]]
+    sj.save_plan(tmp_path / "t.npz", plans[1])
+    stack = sj.stack_plans([plans[0], sj.load_plan(tmp_path / "t.npz")])
+    cages = np.stack([_padded(mm.vertices, stack.n_in) for mm in MESHES[:2]])
+    normals = np.asarray(stack.normals(cages))
+    np.testing.assert_array_equal(normals, np.asarray(jax.vmap(lambda q, c: q.normals(c))(stack, cages)))
+    for i, (p, mm) in enumerate(zip(plans, MESHES)):
+        np.testing.assert_allclose(normals[i, : p.n_out], np.asarray(p.normals(mm.vertices)), atol=1e-12)
+        np.testing.assert_array_equal(normals[i, p.n_out:], 0)
+    limit = sj.plan(np.asarray(MESHES[1].faces), "loop", 1, limit=True)
+    with pytest.raises(OptionError, match="differs from plan 0"):
+        sj.stack_plans([plans[0], limit])
+    plain = sj.stack_plans([sj.plan(np.asarray(mm.faces), "loop", 1) for mm in MESHES[:2]])
+    with pytest.raises(OptionError, match="stack of plans"):
+        plain.with_tangent_masks()
 
 
 def test_stacked_learnable_sharpness_keeps_its_check():

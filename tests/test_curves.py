@@ -426,7 +426,7 @@ def test_weight_dtype():
     p = curves.plan(5, "four_point", 2, learnable_tension=True)
     assert p.level_maps[0].base.forward[0].weight.dtype == jnp.result_type(float)
     q = curves.plan(5, "four_point", 2, learnable_tension=True, dtype=jnp.float32)
-    assert q.level_maps[0].tension.forward[0].weight.dtype == jnp.float32
+    assert q.level_maps[0].terms[0].stencil.forward[0].weight.dtype == jnp.float32  # the tension term
     assert q.params["tension"].dtype == jnp.float32
     x = wiggly(5)
     np.testing.assert_allclose(np.asarray(q(x)), np.asarray(p(x)), atol=1e-6)

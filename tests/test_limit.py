@@ -376,7 +376,7 @@ def test_normals_are_unit_outward_and_the_same_for_children():
         n0 = np.asarray(p0.normals(v))
         np.testing.assert_allclose(np.linalg.norm(n0, axis=1), 1, atol=1e-14)
         assert np.all((n0 * (v - v.mean(0))).sum(1) > 0.5 * np.linalg.norm(v - v.mean(0), axis=1))
-        n1 = np.asarray(sj.plan(f, scheme, 1).normals(v))[: len(v)]
+        n1 = np.asarray(sj.plan(f, scheme, 1, tangents=True).normals(v))[: len(v)]
         np.testing.assert_allclose(n1, n0, atol=1e-12)
 
 
@@ -392,15 +392,77 @@ def test_device_maps_equal_the_host_masks():
     np.testing.assert_allclose(np.asarray(t2), m.tangent2 @ v, atol=1e-14)
 
 
-def test_tangents_of_plans_with_and_without_limit_agree():
-    """``plan.tangents`` applies the tangent masks to the refined vertices, with or without
-    ``limit=True`` and in both evaluations."""
-    v, f = perturbed("valence_3_and_8")
-    ref = sj.plan(f, "loop", 2, limit=True).tangents(v)
-    for kwargs in ({}, {"limit": True, "evaluation": "factorised"}):
-        got = sj.plan(f, "loop", 2, **kwargs).tangents(v)
-        for a, b in zip(got, ref):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-13)
+@pytest.mark.parametrize("scheme,mesh", [("loop", "valence_3_and_8"), (CC, "cube"), ("loop", "open")])
+def test_tangents_of_plans_with_and_without_limit_agree(scheme, mesh):
+    """``plan.tangents`` applies the tangent masks to the refined vertices: the same bits from
+    ``limit=True``, ``tangents=True`` and ``with_tangent_masks()`` (and close in the factorised
+    evaluation)."""
+    v, f = cube() if mesh == "cube" else (grid(5, bumpy=True) if mesh == "open" else perturbed(mesh))
+    options = {"creases": [[0, 1]], "crease_sharpness": [1.5]}
+    ref = sj.plan(f, scheme, 2, limit=True, **options).tangents(v)
+    for got in (sj.plan(f, scheme, 2, tangents=True, **options), sj.plan(f, scheme, 2, **options).with_tangent_masks()):
+        for a, b in zip(got.tangents(v), ref):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(got(v)), np.asarray(sj.plan(f, scheme, 2, **options)(v)))
+    got = sj.plan(f, scheme, 2, limit=True, evaluation="factorised", **options).tangents(v)
+    for a, b in zip(got, ref):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-13)
+
+
+def test_tangent_masks_are_built_once(monkeypatch):
+    """No call redoes host work: the masks are built once (at plan time with ``tangents=True``,
+    by ``with_tangent_masks()``), never per ``tangents``/``normals`` call; a plan without them
+    refuses, naming the fix, and builds nothing."""
+    import subdiv_jax.limit as limit_module
+
+    built, packed = [], []
+    real_masks, real_pack = limit_module.limit_masks, limit_module.LimitStencils.from_masks.__func__
+    monkeypatch.setattr(limit_module, "limit_masks", lambda *a, **k: built.append(1) or real_masks(*a, **k))
+    monkeypatch.setattr(limit_module.LimitStencils, "from_masks",
+                        classmethod(lambda cls, *a, **k: packed.append(1) or real_pack(cls, *a, **k)))
+    v, f = perturbed("tetrahedron")
+    p = sj.plan(f, "loop", 2, tangents=True)
+    assert (len(built), len(packed)) == (1, 1)
+    for _ in range(3):
+        p.tangents(v), p.normals(v), jax.jit(lambda q, c: q.normals(c))(p, v)
+    plain = sj.plan(f, "loop", 2)
+    assert (len(built), len(packed)) == (1, 1)
+    with pytest.raises(OptionError, match=r"tangents=True.*with_tangent_masks"):
+        plain.normals(v)
+    with pytest.raises(OptionError, match="with_tangent_masks"):
+        jax.jit(lambda c: plain.normals(c))(v)
+    assert (len(built), len(packed)) == (1, 1)
+    q = plain.with_tangent_masks()
+    assert (len(built), len(packed)) == (2, 2) and q.with_tangent_masks() is q
+    for _ in range(3):
+        q.tangents(v), q.normals(v)
+    assert (len(built), len(packed)) == (2, 2)
+    np.testing.assert_array_equal(np.asarray(q.normals(v)), np.asarray(p.normals(v)))
+
+
+def test_plan_info_is_frozen_data():
+    """A plan's static info is frozen and holds no functions (nothing fills it in later); it
+    compares equal across meshes of the same sizes, whatever masks it holds."""
+    import dataclasses
+
+    v, f = perturbed("tetrahedron")
+    p, t = sj.plan(f, "loop", 1), sj.plan(f, "loop", 1, tangents=True)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.info.limit = t.info.limit
+    for info in (p.info, t.info, p.with_tangent_masks().info):
+        assert not any(callable(getattr(info, fl.name)) for fl in dataclasses.fields(info))
+    assert p.info == t.info == p.with_tangent_masks().info and p.info.limit is None and t.info.limit is not None
+    assert hash(p.info) == hash(t.info)
+
+
+def test_tangents_option_errors():
+    v, f = perturbed("icosahedron")
+    with pytest.raises(OptionError, match="tangents must be"):
+        sj.plan(f, "loop", 1, tangents="yes")
+    with pytest.raises(OptionError, match="butterfly"):
+        sj.plan(f, "butterfly", 1, tangents=True)
+    with pytest.raises(OptionError, match="no limit masks"):
+        sj.plan(f, "sqrt3", 1, tangents=True)
 
 
 # ------------------------------------------------------------------------- plans and jax
@@ -431,10 +493,12 @@ def test_jit_vmap_and_traced_plans():
     with pytest.raises(OptionError, match="with_tangent_masks"):
         jitted(plain, v)
     np.testing.assert_allclose(np.asarray(jitted(plain.with_tangent_masks(), v)), np.asarray(p.normals(v)), atol=1e-14)
-    # A closed-over plan without limit=True is fine under jit (its masks are constants of it).
-    np.testing.assert_allclose(np.asarray(jax.jit(lambda c: plain.normals(c))(v)), np.asarray(p.normals(v)), atol=1e-14)
-    # with_tangent_masks keeps the plan's outputs.
+    t = sj.plan(f, "loop", 1, tangents=True)
+    np.testing.assert_array_equal(np.asarray(jitted(t, v)), np.asarray(jitted(plain.with_tangent_masks(), v)))
+    np.testing.assert_array_equal(np.asarray(jax.jit(lambda c: t.normals(c))(v)), np.asarray(t.normals(v)))
+    # with_tangent_masks and tangents=True keep the plan's outputs.
     np.testing.assert_allclose(np.asarray(plain.with_tangent_masks()(v)), np.asarray(plain(v)), atol=0)
+    np.testing.assert_allclose(np.asarray(t(v)), np.asarray(plain(v)), atol=0)
 
 
 def test_gradients():
@@ -451,8 +515,8 @@ def test_learnable_beta_tangents_and_the_limit_option():
     """Tangent masks do not depend on beta, so learnable-beta plans have normals; the limit
     mask does (nonlinearly), so ``limit=True`` with learnable parameters is refused."""
     v, f = perturbed("tetrahedron")
-    learn = sj.plan(f, "loop", 1, learnable_beta=True)
-    fixed = sj.plan(f, "loop", 1)
+    learn = sj.plan(f, "loop", 1, learnable_beta=True, tangents=True)
+    fixed = sj.plan(f, "loop", 1, tangents=True)
     np.testing.assert_allclose(np.asarray(learn.normals(v)), np.asarray(fixed.normals(v)), atol=1e-14)
     g = jax.grad(lambda b: jnp.sum(learn.normals(v, beta=b)[:, 2]))(learn.beta)
     assert np.all(np.isfinite(np.asarray(g)))

@@ -162,9 +162,10 @@ def test_plans_pickle_for_worker_processes(scheme):
     assert len(data) < 1.1 * device + 64_000  # the device arrays and a description, no host copies
     np.testing.assert_array_equal(q.faces, p.faces)
     assert (q.matrix() != p.matrix()).nnz == 0
-    # a plan without limit=True still compiles its tangent masks after the round trip
+    # a plan without limit=True still builds its tangent masks after the round trip
     if scheme in ("loop", "catmull_clark"):
-        np.testing.assert_array_equal(np.asarray(q.normals(verts)), np.asarray(p.normals(verts)))
+        np.testing.assert_array_equal(np.asarray(q.with_tangent_masks().normals(verts)),
+                                      np.asarray(p.with_tangent_masks().normals(verts)))
 
 
 def test_evaluator_tables_are_constants_too():

@@ -19,6 +19,7 @@ V, F = np.asarray(SPHERE.vertices), np.asarray(SPHERE.faces)
 CASES = [
     ("loop", F, V, {}),
     ("loop", F, V, {"limit": True}),
+    ("catmull_clark", CUBE_F, CUBE_V, {"tangents": True}),
     ("loop", F, V, {"evaluation": "factorised"}),
     ("loop", F, V, {"learnable_beta": True, "beta": "warren"}),
     ("catmull_clark", CUBE_F, CUBE_V, {"creases": [[0, 1], [1, 3]], "crease_sharpness": [1.5, 10.0]}),
@@ -44,7 +45,8 @@ def test_round_trip(tmp_path, scheme, faces, verts, options):
         np.testing.assert_array_equal(np.asarray(q.params[name]), np.asarray(table))
         np.testing.assert_array_equal(np.asarray(q(verts, **{name: table * 1.01})), np.asarray(p(verts, **{name: table * 1.01})))
     if scheme in ("loop", "catmull_clark") and not p.params:
-        np.testing.assert_array_equal(np.asarray(q.normals(verts)), np.asarray(p.normals(verts)))
+        np.testing.assert_array_equal(np.asarray(q.with_tangent_masks().normals(verts)),
+                                      np.asarray(p.with_tangent_masks().normals(verts)))
     # the loaded plan shares the compiled program of the original (same static info)
     assert jax.tree_util.tree_structure(q) == jax.tree_util.tree_structure(p)
     # no pickled object; size close to the device arrays
@@ -52,6 +54,24 @@ def test_round_trip(tmp_path, scheme, faces, verts, options):
         assert "structure" in data.files
     device = sum(x.nbytes for x in jax.tree_util.tree_leaves(p))
     assert path.stat().st_size < 1.1 * device + 64_000
+
+
+def test_tangent_masks_travel_with_the_plan(tmp_path):
+    """A plan built with ``tangents=True`` keeps its tangent masks as leaves through a file and a
+    pickle (no position mask, outputs and matrix unchanged, learnable parameters too)."""
+    import pickle
+
+    p = sj.plan(F, "loop", 2, tangents=True, learnable_beta=True)
+    sj.save_plan(tmp_path / "t.npz", p)
+    beta = p.beta * 1.01
+    for q in (sj.load_plan(tmp_path / "t.npz"), pickle.loads(pickle.dumps(p))):
+        assert q.limit_maps.position is None and q.info.limit is None
+        assert jax.tree_util.tree_structure(q) == jax.tree_util.tree_structure(p)
+        np.testing.assert_array_equal(np.asarray(q.normals(V)), np.asarray(p.normals(V)))
+        for a, b in zip(q.tangents(V, beta=beta), p.tangents(V, beta=beta)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert (q.matrix() != p.matrix()).nnz == 0 and q.with_tangent_masks() is q
+        np.testing.assert_array_equal(np.asarray(q(V)), np.asarray(p(V)))
 
 
 def test_file_objects_and_bad_files(tmp_path):
