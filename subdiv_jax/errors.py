@@ -61,5 +61,10 @@ class NonManifoldVertexWarning(UserWarning):
     """Some vertices join several separate fans of faces; they are made infinitely sharp (corners)."""
 
 
+class PerformanceWarning(UserWarning):
+    """Correct, but host work is redone on every call (for example tangents of a plan built
+    without its tangent masks): the message names what builds it once."""
+
+
 class PrecisionWarning(UserWarning):
     """Digits would be lost: a cage wider than the plan's weights (build the plan with that dtype)."""

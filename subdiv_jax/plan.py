@@ -34,7 +34,7 @@ from jaxtyping import Array, Float, Int
 
 from . import creases as crease_rules
 from . import limit as limit_rules
-from .errors import NonFiniteError, NonManifoldVertexWarning, OptionError, PrecisionWarning, VertexCountError
+from .errors import NonFiniteError, NonManifoldVertexWarning, OptionError, PerformanceWarning, PrecisionWarning, VertexCountError
 from .level_maps import HostTerm, LevelMap, compose, csr, host_levels_of, host_maps, packed_level, refine, working
 from .mesh import Faces, as_faces, require_arity
 from .parameters import checked_bounds, override_parameters, sharpness_bounds
@@ -104,11 +104,12 @@ class Plan(eqx.Module):
         ``limit=True``). Unnormalised; ``t1 x t2`` points to the side the faces are oriented to.
 
         The masks are leaves of the plan, built with it (``sj.plan(..., tangents=True)`` or
-        ``limit=True``) or by :meth:`with_tangent_masks`; a plan without them refuses (it would
-        redo its host work on every call).
+        ``limit=True``) or by :meth:`with_tangent_masks`; a plan without them builds them on the
+        host at every call and warns (:class:`~subdiv_jax.errors.PerformanceWarning`).
 
         Raises:
-            OptionError: the plan has no tangent masks, or the scheme has none (the message says why).
+            OptionError: a traced or stacked plan without tangent masks, or a scheme without any
+                (the message says why).
         """
         maps = self._tangent_maps()
         if self._stacked():
@@ -153,11 +154,14 @@ class Plan(eqx.Module):
 
     def _tangent_maps(self) -> limit_rules.LimitStencils:
         maps = self.limit_maps
+        fix = "build it with sj.plan(..., tangents=True) (or limit=True), or take plan.with_tangent_masks() once"
+        if maps is None and (self._traced() or self.info.batch is not None):
+            raise OptionError(f"plan.tangents/plan.normals of this plan need its tangent masks as leaves: {fix}, outside jit")
         if maps is None:
-            raise OptionError(
-                "plan.tangents/plan.normals need the plan's tangent masks: build it with "
-                "sj.plan(..., tangents=True) (or limit=True), or take plan.with_tangent_masks() once, outside jit"
-            )
+            warnings.warn(PerformanceWarning(
+                f"plan.tangents/plan.normals build the tangent masks on the host at every call of a plan built "
+                f"without them: {fix}"), stacklevel=3)
+            maps = limit_rules.LimitStencils.from_masks(self._limit_masks(), self._dtype(), position=False)
         if maps.tangent1 is None:
             raise OptionError(f"no limit tangents: {maps.tangent_error}")
         return maps

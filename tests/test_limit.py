@@ -18,7 +18,7 @@ from jax.test_util import check_grads
 from opensubdiv_refs import load, match, ref_faces, ref_files
 
 import subdiv_jax as sj
-from subdiv_jax.errors import OptionError
+from subdiv_jax.errors import OptionError, PerformanceWarning
 from subdiv_jax.limit import plan_masks as limit_masks
 from subdiv_jax.limit import unit_normals
 from subdiv_jax.schemes import SCHEMES
@@ -410,9 +410,9 @@ def test_tangents_of_plans_with_and_without_limit_agree(scheme, mesh):
 
 
 def test_tangent_masks_are_built_once(monkeypatch):
-    """No call redoes host work: the masks are built once (at plan time with ``tangents=True``,
-    by ``with_tangent_masks()``), never per ``tangents``/``normals`` call; a plan without them
-    refuses, naming the fix, and builds nothing."""
+    """The masks are built once (at plan time with ``tangents=True``, by ``with_tangent_masks()``),
+    never per ``tangents``/``normals`` call of such plans; a plan without them rebuilds them at
+    every call and says so (a PerformanceWarning naming the fix)."""
     import subdiv_jax.limit as limit_module
 
     built, packed = [], []
@@ -427,16 +427,18 @@ def test_tangent_masks_are_built_once(monkeypatch):
         p.tangents(v), p.normals(v), jax.jit(lambda q, c: q.normals(c))(p, v)
     plain = sj.plan(f, "loop", 2)
     assert (len(built), len(packed)) == (1, 1)
-    with pytest.raises(OptionError, match=r"tangents=True.*with_tangent_masks"):
-        plain.normals(v)
-    with pytest.raises(OptionError, match="with_tangent_masks"):
+    # A plan built without them still answers (outside scripts call plan.normals), but says each
+    # time that it rebuilds the masks and what builds them once.
+    with pytest.warns(PerformanceWarning, match=r"every call.*tangents=True.*with_tangent_masks"):
+        np.testing.assert_array_equal(np.asarray(plain.normals(v)), np.asarray(p.normals(v)))
+    with pytest.warns(PerformanceWarning, match="with_tangent_masks"):
         jax.jit(lambda c: plain.normals(c))(v)
-    assert (len(built), len(packed)) == (1, 1)
+    assert (len(built), len(packed)) == (3, 3)
     q = plain.with_tangent_masks()
-    assert (len(built), len(packed)) == (2, 2) and q.with_tangent_masks() is q
+    assert (len(built), len(packed)) == (4, 4) and q.with_tangent_masks() is q
     for _ in range(3):
         q.tangents(v), q.normals(v)
-    assert (len(built), len(packed)) == (2, 2)
+    assert (len(built), len(packed)) == (4, 4)
     np.testing.assert_array_equal(np.asarray(q.normals(v)), np.asarray(p.normals(v)))
 
 
