@@ -7,9 +7,9 @@ beyond ``width`` (rows of high-valence vertices) in a short overflow list that i
 data, never from an assumed maximum valence.
 
 Applying a table is ``width`` column gathers with a running sum (each one a fused, vertex-major
-gather of whole rows). ``apply`` is a JAX primitive that is linear in ``x``, with a transpose rule
-that gathers through the precomputed transposed table, so the backward pass costs what the forward
-costs and no scatter is ever needed. Forward mode (jvp), reverse mode of any order,
+gather of whole rows), read in blocks of 8 columns. ``apply`` is a JAX primitive that is linear in
+``x``, with a transpose rule that gathers through the precomputed transposed table (its wider rows
+summed in 4 interleaved partial sums), so no scatter is ever needed. Forward mode (jvp), reverse mode of any order,
 ``linear_transpose``, ``vmap`` and ``jit`` all work. All arrays are pytree leaves, so plans of the
 same sizes share one compiled program.
 
