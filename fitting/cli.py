@@ -80,7 +80,7 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from subdiv_jax.command import EXIT_OK, PROG, warnings_as_lines
     from subdiv_jax.errors import OptionError
-    from subdiv_jax.plan import check_output_size
+    from subdiv_jax.prepared import check_output_size
     from subdiv_jax.schemes import SCHEMES
 
     from . import adaptive

@@ -34,17 +34,16 @@ from jaxtyping import Array, Float, Int
 
 from . import creases as crease_rules
 from . import limit as limit_rules
-from .errors import NonFiniteError, NonManifoldVertexWarning, OptionError, PerformanceWarning, PrecisionWarning, VertexCountError
+from .errors import NonFiniteError, OptionError, PerformanceWarning, PrecisionWarning, VertexCountError
 from .level_maps import HostTerm, LevelMap, compose, csr, host_levels_of, host_maps, packed_level, refine, working
-from .mesh import Faces, as_faces, require_arity
+from .mesh import Faces, as_faces
 from .parameters import checked_bounds, override_parameters, sharpness_bounds
 from .plan_info import PlanInfo, masks_from_inputs
-from .schemes import SCHEMES, named
+from .prepared import Prepared, prepare
+from .schemes import SCHEMES
 from .schemes.base import Scheme
-from .stencil import Stencil, weight_dtype
-from .topology import build_topology
+from .stencil import Stencil
 
-BOUNDARY_MODES = ("edge_only", "edge_and_corner")
 #: Schemes whose maps are affine in a fading crease's sharpness (``learnable_sharpness=True``;
 #: the schemes' ``LEARNABLE_SHARPNESS`` trait).
 SHARPNESS_SCHEMES = tuple(name for name, cls in SCHEMES.items() if cls.LEARNABLE_SHARPNESS)
@@ -399,31 +398,25 @@ def plan(
     Raises:
         SubdivError: any problem with the input, with the offending face, edge or vertex named.
     """
-    scheme, scheme_options = named(scheme, scheme_options)
-    if not isinstance(scheme, str) or scheme not in SCHEMES:
-        raise OptionError(f"unknown scheme {scheme!r}; choose from {sorted(SCHEMES)}")
     if not isinstance(levels, (int, np.integer)) or isinstance(levels, bool) or levels < 0:
         raise OptionError(f"levels must be a non-negative integer, got {levels!r}")
-    if boundary not in BOUNDARY_MODES:
-        raise OptionError(f"boundary must be one of {BOUNDARY_MODES}, got {boundary!r}")
     if evaluation not in EVALUATIONS:
         raise OptionError(f"evaluation must be one of {EVALUATIONS}, got {evaluation!r}")
-    if crease_method not in crease_rules.CREASE_METHODS:
-        raise OptionError(f"crease_method must be one of {crease_rules.CREASE_METHODS}, got {crease_method!r}")
     if not isinstance(limit, (bool, np.bool_)):
         raise OptionError(f"limit must be True or False, got {limit!r}")
     if not isinstance(tangents, (bool, np.bool_)):
         raise OptionError(f"tangents must be True or False, got {tangents!r}")
-    try:
-        rules = SCHEMES[scheme](**scheme_options)
-    except TypeError as e:
-        raise OptionError(f"scheme {scheme!r}: {e}") from None
-    dtype = weight_dtype(dtype)
-    base_faces = as_faces(faces, n_vertices)
-    require_arity(base_faces, rules.ARITY, scheme)
-    check_output_size(base_faces.n_faces, int(levels))
-    topo = build_topology(base_faces)
-    parameters = rules.parameters(topo)
+    if not isinstance(bucket, (bool, np.bool_)):
+        raise OptionError(f"bucket must be True or False, got {bucket!r}")
+    if bucket and evaluation != "levels":
+        raise OptionError("bucket=True needs evaluation='levels'")
+    prep = prepare(
+        faces, scheme, scheme_options, n_vertices=n_vertices, boundary=boundary, creases=creases,
+        crease_sharpness=crease_sharpness, corners=corners, corner_sharpness=corner_sharpness,
+        crease_method=crease_method, dtype=dtype, levels=int(levels),
+    )
+    rules = prep.rules
+    parameters = rules.parameters(prep.topo)
     tags = None
     if learnable_sharpness:
         if not rules.LEARNABLE_SHARPNESS or crease_method != "uniform":
@@ -432,7 +425,7 @@ def plan(
             )
         if creases is None or not len(creases):
             raise OptionError("learnable_sharpness needs creases= (the tags whose sharpness is learned)")
-        tags = crease_rules.tag_of_edges(topo, creases, crease_sharpness)
+        tags = crease_rules.tag_of_edges(prep.topo, creases, crease_sharpness)
         values = crease_rules.normalise(np.broadcast_to(
             np.inf if crease_sharpness is None else np.asarray(crease_sharpness, np.float64),
             (len(np.asarray(creases).reshape(-1, 2)),)))
@@ -449,38 +442,11 @@ def plan(
         limit_rules.check_scheme(rules, learnable=False)
         if rules.INTERPOLATING is not None:
             raise OptionError(f"tangents=True: no limit tangents: {rules.NAME}: {rules.INTERPOLATING}")
-    sharp, report = crease_rules.initial_sharpness(
-        topo,
-        boundary=boundary,
-        creases=creases,
-        crease_sharpness=crease_sharpness,
-        corners=corners,
-        corner_sharpness=corner_sharpness,
-        crease_method=crease_method,
-    )
-    if report["nonmanifold_vertices"]:
-        bad = report["nonmanifold_vertices"]
-        warnings.warn(
-            NonManifoldVertexWarning(
-                f"{len(bad)} non-manifold vertices (several fans of faces meet there) are made "
-                f"infinitely sharp corners, as OpenSubdiv does: {bad[:10]}{' ...' if len(bad) > 10 else ''}"
-            ),
-            stacklevel=2,
-        )
-    options = dict(boundary=boundary, evaluation=evaluation, crease_method=crease_method, **scheme_options)
+    options = dict(boundary=boundary, evaluation=evaluation, crease_method=crease_method, **prep.scheme_options)
     # Table packing (numpy and scipy release the GIL) overlaps with the next level's topology.
-    if not isinstance(bucket, (bool, np.bool_)):
-        raise OptionError(f"bucket must be True or False, got {bucket!r}")
-    if bucket and evaluation != "levels":
-        raise OptionError("bucket=True needs evaluation='levels'")
     with ThreadPoolExecutor(max_workers=2) as packer:
-        built = _refine_levels(
-            rules, topo, sharp, base_faces, report, packer, parameters,
-            scheme=scheme, levels=int(levels), options=options, evaluation=evaluation, dtype=dtype,
-            limit=bool(limit), tangents=bool(tangents), tags=tags, given_tags=dict(
-                creases=creases, crease_sharpness=crease_sharpness, corners=corners, corner_sharpness=corner_sharpness
-            ),
-        )
+        built = _refine_levels(prep, packer, parameters, levels=int(levels), options=options, evaluation=evaluation,
+                               limit=bool(limit), tangents=bool(tangents), tags=tags)
     if bucket:
         from .batching import bucketed
 
@@ -488,26 +454,10 @@ def plan(
     return built
 
 
-#: Largest number of refined faces a plan may make (about 4 per face and level).
-MAX_OUTPUT_FACES = 100_000_000
-
-
-def check_output_size(n_faces: int, levels: int) -> None:
-    """Refuse, before any work, a refinement that would make more than :data:`MAX_OUTPUT_FACES`.
-
-    Raises:
-        OptionError: the estimate ``n_faces * 4**levels`` is over the limit.
-    """
-    if n_faces * 4 ** min(levels, 64) > MAX_OUTPUT_FACES:
-        raise OptionError(
-            f"{levels} levels would make more than {MAX_OUTPUT_FACES:,} faces from {n_faces:,} "
-            "(each level multiplies them by about 4); use fewer levels"
-        )
-
-
-def _refine_levels(rules, topo, sharp, base_faces, report, packer, parameters, *, scheme, levels,
-                   options, evaluation, dtype, limit=False, tangents=False, tags=None, given_tags=None) -> Plan:
+def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evaluation, limit, tangents,
+                   tags) -> Plan:
     """Run the scheme level by level and pack the stencils (the host half of :func:`plan`)."""
+    rules, topo, sharp, base_faces, dtype = prep.rules, prep.topo, prep.sharp, prep.faces, prep.dtype
     all_faces: list[Faces] = [base_faces]
     host_levels = []
     pending = []
@@ -537,17 +487,17 @@ def _refine_levels(rules, topo, sharp, base_faces, report, packer, parameters, *
                 tags = crease_rules.child_edge_tags(topo, tags, child)
             topo = child
     info = PlanInfo(
-        scheme=scheme,
+        scheme=prep.scheme,
         levels=levels,
         options=options,
         faces=tuple(all_faces),
         n_vertices=tuple(f.n_vertices for f in all_faces),
         limit_positions=limit,
         host_levels=host_levels,
-        report=report,
+        report=prep.report,
         evaluation=evaluation,
         dtype=dtype,
-        tags={k: None if v is None else np.asarray(v) for k, v in (given_tags or {}).items()},
+        tags={k: None if v is None else np.asarray(v) for k, v in prep.tags.items()},
         limit=limit_rules.limit_masks(rules, topo, sharp, levels) if masks else None,
     )
     limit_maps = limit_rules.LimitStencils.from_masks(info.limit, dtype, position=limit) if masks else None

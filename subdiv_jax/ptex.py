@@ -38,7 +38,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .errors import OptionError, ParameterError
-from .mesh import as_faces, require_arity
+from .mesh import Faces, as_faces, require_arity
 from .schemes import SCHEMES as _CLASSES
 from .stencil import on_device
 from .topology import build_topology
@@ -91,14 +91,20 @@ class LevelPtex(NamedTuple):
 # Host: the tables.
 
 
+def ptex_offsets(faces: Faces, scheme: str) -> np.ndarray:
+    """``[F + 1]`` int64: the first ptex face of each face (one per quad or Loop triangle, ``n``
+    per Catmull-Clark ``n``-gon), then the number of ptex faces."""
+    sizes = faces.sizes
+    per_face = np.where(sizes == 4, 1, sizes) if quad_ptex(scheme) else np.ones_like(sizes)
+    return np.concatenate([[0], np.cumsum(per_face)]).astype(np.int64)
+
+
 def _mesh(faces, scheme: str):
     if scheme not in SCHEMES:
         raise OptionError(f"ptex faces are defined for {SCHEMES}, not {scheme!r}")
     base = as_faces(faces)
     require_arity(base, _CLASSES[scheme].ARITY, scheme)
-    sizes = base.sizes
-    per_face = np.where(sizes == 4, 1, sizes) if quad_ptex(scheme) else np.ones_like(sizes)
-    return base, np.concatenate([[0], np.cumsum(per_face)]).astype(np.int64)
+    return base, ptex_offsets(base, scheme)
 
 
 def _affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:

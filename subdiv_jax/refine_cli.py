@@ -22,7 +22,7 @@ from .errors import FaceArityError, OptionError, SubdivError
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``refine`` to the ``subdiv`` subcommands."""
-    from .plan import BOUNDARY_MODES
+    from .prepared import BOUNDARY_MODES
     from .schemes import SCHEMES
 
     refine = subparsers.add_parser(
@@ -62,8 +62,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .io import check_output_path, load_mesh, save_mesh
-    from .plan import check_output_size
     from .plan import plan as make_plan
+    from .prepared import check_output_size
 
     src, dst = Path(args.input), Path(args.output)
     check_output_path(dst)  # before any work

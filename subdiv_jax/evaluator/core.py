@@ -5,23 +5,19 @@ derivatives, normals, device stencils), which use the patch table or the host pa
 
 from __future__ import annotations
 
-import warnings
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Float
 
-from .. import creases as crease_rules
-from ..errors import NonManifoldVertexWarning, OptionError, ParameterError, VertexCountError
-from ..mesh import as_faces, require_arity
+from ..errors import OptionError, ParameterError, VertexCountError
 from ..patches import PatchSource, QuadPatches, TrianglePatches, coo_to_csr
+from ..prepared import Prepared, prepare
 from ..ptex import SCHEMES as PATCH_SCHEMES
-from ..ptex import quad_ptex
+from ..ptex import ptex_offsets, quad_ptex
 from ..schemes import SCHEMES, Scheme, named
 from ..stencil import frozen
-from ..topology import build_topology
 from . import host, queries
 from .device import EvalStencil, query_bucket
 
@@ -45,70 +41,20 @@ class Evaluator:
         max_depth: adaptive levels below that before the (bi)linear fallback.
     """
 
-    def __init__(self, faces, scheme, *, max_depth, dtype, plan_options, scheme_options):
-        if not isinstance(scheme, str) or scheme not in PATCH_SCHEMES:  # the schemes with a PATCH
-            raise OptionError(
-                f"evaluation at parameters is implemented for {' and '.join(map(repr, PATCH_SCHEMES))}, "
-                f"not {scheme!r}"
-            )
-        if not isinstance(max_depth, (int, np.integer)) or isinstance(max_depth, bool) or max_depth < 0:
-            raise OptionError(f"max_depth must be a non-negative integer, got {max_depth!r}")
-        for name in SCHEMES[scheme].LEARNABLE:
-            if scheme_options.get(f"learnable_{name}"):
-                raise OptionError(
-                    f"the evaluator bakes the weights into its stencils: learnable_{name} is not supported"
-                )
+    def __init__(self, prep: Prepared, *, max_depth: int):
+        scheme, base = prep.scheme, prep.faces
         self.scheme = scheme
         self.max_depth = int(max_depth)
-        self.dtype = dtype or jnp.result_type(float)
-        self._scheme_options = dict(scheme_options)
-        try:
-            self._rules = SCHEMES[scheme](**scheme_options)
-        except TypeError as e:
-            raise OptionError(f"scheme {scheme!r}: {e}") from None
+        self.dtype = prep.dtype
+        self._scheme_options = prep.scheme_options
+        self._rules = prep.rules
         self._patches = QuadPatches if quad_ptex(scheme) else TrianglePatches
-        n_vertices = plan_options.pop("n_vertices", None)
-        boundary = plan_options.pop("boundary", "edge_only")
-        crease_method = plan_options.pop("crease_method", "uniform")
-        plan_options.pop("evaluation", None)
-        if plan_options.pop("limit", False):
-            raise OptionError("limit=True is a plan option; the evaluator always gives limit positions")
-        tags = {k: plan_options.pop(k, None) for k in ("creases", "crease_sharpness", "corners", "corner_sharpness")}
-        if plan_options:
-            raise OptionError(f"unknown options {sorted(plan_options)}")
-        if boundary not in ("edge_only", "edge_and_corner"):
-            raise OptionError(f"boundary must be 'edge_only' or 'edge_and_corner', got {boundary!r}")
-        if crease_method not in crease_rules.CREASE_METHODS:
-            raise OptionError(f"crease_method must be one of {crease_rules.CREASE_METHODS}, got {crease_method!r}")
-        base = as_faces(faces, n_vertices)
-        require_arity(base, self._rules.ARITY, scheme)
-        patch_error = self._rules.patch_error()
-        if patch_error is not None:
-            raise OptionError(patch_error)
         self.faces = base
         self.n_vertices = base.n_vertices
-        topo = build_topology(base)
-        sharp, report = crease_rules.initial_sharpness(
-            topo, boundary=boundary, crease_method=crease_method, **tags
-        )
-        self.report = report
-        if report["nonmanifold_vertices"]:
-            bad = report["nonmanifold_vertices"]
-            warnings.warn(
-                NonManifoldVertexWarning(
-                    f"{len(bad)} non-manifold vertices are made infinitely sharp corners, as OpenSubdiv does: "
-                    f"{bad[:10]}{' ...' if len(bad) > 10 else ''}"
-                ),
-                stacklevel=3,
-            )
-        sizes = base.sizes
-        if quad_ptex(scheme):
-            per_face = np.where(sizes == 4, 1, sizes)
-            self.isolation_levels = 1 if np.all(sizes == 4) else 2
-        else:
-            per_face = np.ones_like(sizes)
-            self.isolation_levels = 1
-        self.ptex_offsets = np.concatenate([[0], np.cumsum(per_face)]).astype(np.int64)
+        self.report = prep.report
+        topo, sharp = prep.topo, prep.sharp
+        self.isolation_levels = 1 if not quad_ptex(scheme) or np.all(base.sizes == 4) else 2
+        self.ptex_offsets = ptex_offsets(base, scheme)
         self.n_ptex = int(self.ptex_offsets[-1])
         self._level_faces = [base]
         cage_map = sp.identity(base.n_vertices, format="csr")
@@ -123,7 +69,7 @@ class Evaluator:
         self._source = PatchSource(topo, sharp, cage_map)
         all_faces = np.arange(topo.n_faces)
         self._kind, self._rot, self._valence, self._sides = self._patches.classify(self._source, all_faces)
-        self._ev_key = (scheme, tuple(sorted((k, _frozen(v)) for k, v in scheme_options.items())))
+        self._ev_key = (scheme, tuple(sorted((k, _frozen(v)) for k, v in prep.scheme_options.items())))
         self._table = None
 
     @property
@@ -293,11 +239,26 @@ def evaluator(
     Raises:
         SubdivError: as :func:`subdiv_jax.plan` for the mesh and options.
     """
-    plan_options = dict(
-        n_vertices=n_vertices, boundary=boundary, creases=creases, crease_sharpness=crease_sharpness,
-        corners=corners, corner_sharpness=corner_sharpness, crease_method=crease_method,
-    )
-    del evaluation
     scheme, scheme_options = named(scheme, scheme_options)
-    return Evaluator(faces, scheme, max_depth=max_depth, dtype=dtype, plan_options=plan_options,
-                     scheme_options=scheme_options)
+    if not isinstance(scheme, str) or scheme not in PATCH_SCHEMES:  # the schemes with a PATCH
+        raise OptionError(
+            f"evaluation at parameters is implemented for {' and '.join(map(repr, PATCH_SCHEMES))}, "
+            f"not {scheme!r}"
+        )
+    if not isinstance(max_depth, (int, np.integer)) or isinstance(max_depth, bool) or max_depth < 0:
+        raise OptionError(f"max_depth must be a non-negative integer, got {max_depth!r}")
+    for name in SCHEMES[scheme].LEARNABLE:
+        if scheme_options.get(f"learnable_{name}"):
+            raise OptionError(
+                f"the evaluator bakes the weights into its stencils: learnable_{name} is not supported"
+            )
+    del evaluation
+    prep = prepare(
+        faces, scheme, scheme_options, n_vertices=n_vertices, boundary=boundary, creases=creases,
+        crease_sharpness=crease_sharpness, corners=corners, corner_sharpness=corner_sharpness,
+        crease_method=crease_method, dtype=dtype, stacklevel=2,
+    )
+    patch_error = prep.rules.patch_error()
+    if patch_error is not None:
+        raise OptionError(patch_error)
+    return Evaluator(prep, max_depth=max_depth)
