@@ -2,8 +2,9 @@
 sharpness and its map from the cage (:class:`PatchSource`), and per scheme (:class:`QuadPatches`:
 Catmull-Clark's bicubic patches; :class:`TrianglePatches`: Loop's box-spline patches) how a face is
 classified (regular, with phantom points; one extraordinary vertex; other), its control points
-and the canonical neighbourhood of an extraordinary vertex. The evaluator's host path and the
-patch table (subdiv_jax.patch_build) both read the surface through these.
+and the size of the canonical neighbourhood (:func:`subdiv_jax.neighbourhood.ring_disk`) of an
+extraordinary vertex. The evaluator's host path and the patch table (subdiv_jax.patch_build) both
+read the surface through these.
 """
 
 from __future__ import annotations
@@ -88,6 +89,8 @@ class QuadPatches:
 
     basis = "bicubic"
     n_ctrl = 16
+    quads = True
+    ev_rings = 3  # rings of the canonical neighbourhood that holds the 2n + 8 points and their children's
     # The frame of corner r of a quad: (u, v) -> coordinates with corner r at (0, 0).
     ROT = np.stack([
         affine_rows([[1, 0, 0], [0, 1, 0]]),
@@ -254,25 +257,6 @@ class QuadPatches:
         idx, _ = cls.regular_points(_FakeSource(t), faces, rot, np.zeros((len(h0), 4), bool))
         return idx
 
-    # -- the canonical neighbourhood of an extraordinary vertex --------------------------------
-    @staticmethod
-    def canonical(n: int, k: int = 3):
-        """``n`` sectors of ``k x k`` quads around vertex 0; returns ``(faces [F, 4], h0)`` with
-        ``h0`` the half-edge from vertex 0 at corner 0 of face 0."""
-        per = k + k * k
-
-        def vid(s, a, b):
-            s = np.asarray(s) % n
-            ray = 1 + s * per + (a - 1)
-            ray_next = 1 + ((s + 1) % n) * per + (b - 1)
-            inner = 1 + s * per + k + (a - 1) * k + (b - 1)
-            return np.where((a == 0) & (b == 0), 0, np.where(b == 0, ray, np.where(a == 0, ray_next, inner)))
-
-        s, a, b = np.meshgrid(np.arange(n), np.arange(k), np.arange(k), indexing="ij")
-        s, a, b = s.ravel(), a.ravel(), b.ravel()
-        faces = np.stack([vid(s, a, b), vid(s, a + 1, b), vid(s, a + 1, b + 1), vid(s, a, b + 1)], 1)
-        return faces, 0
-
 
 class _FakeSource:
     """A smooth source view of a topology (for extracting points without sharpness)."""
@@ -290,6 +274,8 @@ class TrianglePatches:
 
     basis = "loop_box"
     n_ctrl = 12
+    quads = False
+    ev_rings = 4  # rings of the canonical neighbourhood that holds the n + 6 points and their children's
     ROT = np.stack([
         affine_rows([[1, 0, 0], [0, 1, 0]]),
         affine_rows([[0, 1, 0], [-1, -1, 1]]),
@@ -445,30 +431,3 @@ class TrianglePatches:
     @classmethod
     def grid_points(cls, t: Topology, h0: np.ndarray) -> np.ndarray:
         return cls.ev_points(t, h0, 6)
-
-    @staticmethod
-    def canonical(n: int, k: int = 4):
-        """``n`` sectors of a triangular grid of ``k`` rows around vertex 0; face 0 is
-        ``(0, ray 0, ray 1)`` with corner 0 at vertex 0."""
-        # Sector s: lattice points (a, b), a + b <= k, (a, 0) on ray s and (0, b) on ray s + 1.
-        pts = [(a, b) for a in range(k + 1) for b in range(k + 1 - a) if a >= 1 and b >= 1]
-        per = k + len(pts)
-        inner = {p: i for i, p in enumerate(pts)}
-        lut = np.full((k + 2, k + 2), -1, dtype=np.int64)
-        for (a, b), i in inner.items():
-            lut[a, b] = i
-
-        def vid(s, a, b):
-            s = np.asarray(s) % n
-            ray = 1 + s * per + (a - 1)
-            ray_next = 1 + ((s + 1) % n) * per + (b - 1)
-            innr = 1 + s * per + k + lut[a, b]
-            return np.where((a == 0) & (b == 0), 0, np.where(b == 0, ray, np.where(a == 0, ray_next, innr)))
-
-        up = np.array([(s, a, b) for s in range(n) for a in range(k) for b in range(k - a)])
-        down = np.array([(s, a, b) for s in range(n) for a in range(k - 1) for b in range(k - 1 - a)])
-        s, a, b = up.T
-        f_up = np.stack([vid(s, a, b), vid(s, a + 1, b), vid(s, a, b + 1)], 1)
-        s, a, b = down.T
-        f_dn = np.stack([vid(s, a + 1, b), vid(s, a + 1, b + 1), vid(s, a, b + 1)], 1)
-        return np.concatenate([f_up, f_dn]), 0

@@ -366,17 +366,15 @@ def test_bad_queries_and_options_raise_clear_errors():
 def _tri_lattice_mesh(k=4):
     """The canonical valence-6 neighbourhood with planar lattice positions (sector s point (a, b)
     at a e_s + b e_{s+1}, e_s at angle s pi / 3), and its face 0 = (0, e_0, e_1)."""
-    from subdiv_jax.patches import TrianglePatches
+    from subdiv_jax.neighbourhood import ring_disk
 
-    faces, f0 = TrianglePatches.canonical(6, k)
+    faces = ring_disk(6, k, quads=False)
     e = np.array([[np.cos(np.pi / 3 * s), np.sin(np.pi / 3 * s)] for s in range(6)])
-    pts = [(a, b) for a in range(k + 1) for b in range(k + 1 - a) if a >= 1 and b >= 1]
-    per = k + len(pts)
-    x = np.zeros((1 + 6 * per, 2))
+    own = [(a, b) for a in range(1, k + 1) for b in range(k + 1 - a)]  # a sector's points, in order
+    x = np.zeros((faces.n_vertices, 2))
     for s in range(6):
-        x[1 + s * per : 1 + s * per + k] = np.arange(1, k + 1)[:, None] * e[s]
-        x[1 + s * per + k : 1 + (s + 1) * per] = [a * e[s] + b * e[(s + 1) % 6] for a, b in pts]
-    return faces, f0, x, e
+        x[1 + s * len(own) : 1 + (s + 1) * len(own)] = [a * e[s] + b * e[(s + 1) % 6] for a, b in own]
+    return faces, 0, x, e
 
 
 def test_loop_box_spline_table_is_the_limit_of_our_loop_stencils():

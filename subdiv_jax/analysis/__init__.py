@@ -43,8 +43,9 @@ Criteria (``lambda_i`` sorted by decreasing magnitude):
 extraordinary point, for a scheme that is C1 on regular meshes; it is a numerical test, and for
 curves only the necessary eigen-conditions at the centre.
 
-The modules: :mod:`~subdiv_jax.analysis.neighbourhood` (canonical meshes, neighbourhoods and the
-:class:`LocalMatrix` on them), :mod:`~subdiv_jax.analysis.local` (the local matrix of a scheme),
+The modules: :mod:`subdiv_jax.neighbourhood` (the canonical meshes, shared with the evaluator's
+Stam tables), :mod:`~subdiv_jax.analysis.neighbourhood` (neighbourhoods and the :class:`LocalMatrix`
+on them), :mod:`~subdiv_jax.analysis.local` (the local matrix of a scheme),
 :mod:`~subdiv_jax.analysis.dual` (its face-centred neighbourhoods), :mod:`~subdiv_jax.analysis.spectrum`
 (the spectrum and the criteria), :mod:`~subdiv_jax.analysis.charmap` (the characteristic map),
 :mod:`~subdiv_jax.analysis.plots`; their public names are this package's.

@@ -10,9 +10,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from ..neighbourhood import ring_disk
 from ..topology import build_topology
 from .dual import map_disk, refined_centre
-from .neighbourhood import LocalMatrix, pad_first, ring_disk, ring_walk
+from .neighbourhood import LocalMatrix, pad_first, ring_walk
 
 
 @dataclass(frozen=True)

@@ -26,8 +26,9 @@ import numpy as np
 
 from ..errors import OptionError
 from ..mesh import Faces
+from ..neighbourhood import refine_disk, ring_disk
 from ..topology import build_topology
-from .neighbourhood import MAX_RING, LocalMatrix, faces_among, invariant_block, ring_disk, walk_from
+from .neighbourhood import MAX_RING, LocalMatrix, faces_among, invariant_block, walk_from
 
 _TIE = 1e-12
 
@@ -76,17 +77,12 @@ def child_start(s, corners: np.ndarray, first: int) -> int | None:
 def dual_matrix(scheme: str, n: int, options: dict, ring: int | None = None):
     """The smallest invariant face-centred neighbourhood's :class:`~subdiv_jax.analysis.LocalMatrix`
     (``ring=None``) or that of ``N_ring``, around an ``n``-gon."""
-    from ..plan import plan as make_plan
-
     last_error = None
     for steps in (1, 2):
         for k in range(0, MAX_RING + 1) if ring is None else (ring,):
             faces = face_disk(n, 2 * k + 2 + 2 * steps)
-            p = make_plan(faces, scheme, steps, **options)
-            s = p.matrix().tocsr()
-            parent_topo = build_topology(faces)
-            child_faces = p.info.faces[-1]
-            child_topo = build_topology(child_faces)
+            disk = refine_disk(faces, scheme, steps, options)
+            s, parent_topo, child_topo, child_faces = disk.matrix, disk.parent, disk.child, disk.child_faces
             parent, p_layer = face_walk(parent_topo, 0, 0, k)
             face = centre_face(s, child_faces, parent[:n])
             own = child_faces.corners[child_faces.offsets[face] : child_faces.offsets[face + 1]]

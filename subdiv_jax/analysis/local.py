@@ -1,7 +1,7 @@
 """Local subdivision matrices of a scheme: :func:`subdivision_matrix` and :func:`local_matrix`.
 
 The options are checked and the scheme sent to its neighbourhood: a vertex for the primal
-surface schemes (run on :func:`~subdiv_jax.analysis.neighbourhood.ring_disk`), an ``n``-gon for the
+surface schemes (run on :func:`~subdiv_jax.neighbourhood.ring_disk`), an ``n``-gon for the
 dual ones (:mod:`subdiv_jax.analysis.dual`), the index order around the centre for curves.
 """
 
@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import OptionError
+from ..neighbourhood import refine_disk, ring_disk
 from ..schemes import SCHEMES
-from ..topology import build_topology
 from .dual import dual_matrix
-from .neighbourhood import MAX_RING, LocalMatrix, child_start_vertex, faces_among, invariant_block, ring_disk, ring_walk
+from .neighbourhood import MAX_RING, LocalMatrix, child_start_vertex, faces_among, invariant_block, ring_walk
 
 #: Schemes without a kept central vertex: analysed around an n-gon (:mod:`subdiv_jax.analysis.dual`;
 #: the schemes' ``DUAL`` trait).
@@ -123,8 +123,6 @@ def quad_scheme(scheme: str) -> bool:
 
 def _surface_matrix(scheme, n, boundary, quads, options, ring=None) -> LocalMatrix:
     """The smallest invariant neighbourhood's matrix (``ring=None``) or that of ``N_ring``."""
-    from ..plan import plan as make_plan
-
     if SCHEMES[scheme].DUAL:
         return dual_matrix(scheme, n, options, ring)
 
@@ -133,11 +131,8 @@ def _surface_matrix(scheme, n, boundary, quads, options, ring=None) -> LocalMatr
         for k in range(1, MAX_RING + 1) if ring is None else (ring,):
             rings = 2 * k + 2 + 2 * steps
             faces = ring_disk(n, rings, quads, boundary)
-            p = make_plan(faces, scheme, steps, **options)
-            s = p.matrix().tocsr()
-            parent_topo = build_topology(faces)
-            child_faces = p.info.faces[-1]
-            child_topo = build_topology(child_faces)
+            disk = refine_disk(faces, scheme, steps, options)
+            s, parent_topo, child_topo = disk.matrix, disk.parent, disk.child
             if child_topo.valence[0] != n:
                 raise OptionError(
                     f"{scheme!r} does not keep the centre vertex (its child has valence "

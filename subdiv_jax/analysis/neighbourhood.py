@@ -1,9 +1,10 @@
-"""The canonical meshes and neighbourhoods of the analysis, and the local matrix found on them.
+"""The neighbourhoods of the analysis on the canonical meshes (:mod:`subdiv_jax.neighbourhood`),
+and the local matrix found on them.
 
-A vertex with regular rings of triangles or quads around it (:func:`ring_disk`), the canonical
-breadth-first numbering of its face rings ``N_k`` (:func:`walk_from`), the match of a child
-neighbourhood to its parent, and the block of a refinement matrix between the two when ``N_k``
-is invariant (:func:`invariant_block`), kept with its neighbourhood in a :class:`LocalMatrix`.
+The canonical breadth-first numbering of the face rings ``N_k`` around a vertex
+(:func:`walk_from`), the match of a child neighbourhood to its parent, and the block of a
+refinement matrix between the two when ``N_k`` is invariant (:func:`invariant_block`), kept with
+its neighbourhood in a :class:`LocalMatrix`.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import shortest_path
 
 from ..mesh import Faces
+from ..neighbourhood import closed_block
 
 MAX_RING = 4
 
@@ -45,46 +47,6 @@ class LocalMatrix:
     parent: np.ndarray | None = None
     child: np.ndarray | None = None
     face_centred: bool = False
-
-
-def ring_disk(n: int, rings: int, quads: bool, boundary: bool) -> Faces:
-    """A vertex (0) with ``n`` edges and ``rings`` regular rings of triangles (valence 6) or quads
-    (valence 4) around it; a half disk with ``n - 1`` sectors for a boundary centre."""
-    sectors = n - 1 if boundary else n
-    r = rings
-    a, b = np.meshgrid(np.arange(r + 1), np.arange(r + 1), indexing="ij")
-    inside = (a <= r) & (b <= r) if quads else (a + b <= r)
-    own = inside & (a >= 1)  # points a sector owns; (0, b) belongs to the next sector as (b, 0)
-    per = int(own.sum())
-    local = np.full(a.shape, -1)
-    local[own] = np.arange(per)
-    # Point (a, b) of sector s: (0, 0) is the centre; (0, b) is (b, 0) of sector s + 1.
-    def ids(s, pa, pb):
-        s2 = np.where(pa == 0, s + 1, s)
-        a2 = np.where(pa == 0, pb, pa)
-        b2 = np.where(pa == 0, 0, pb)
-        if not boundary:
-            s2 = s2 % sectors
-        out = np.where(s2 < sectors, 1 + s2 * per + local[a2, np.where(a2 == 0, 0, b2)], 0)
-        # A half disk's last spoke: extra points after the sectors.
-        out = np.where((s2 == sectors) & (a2 > 0), 1 + sectors * per + a2 - 1, out)
-        return np.where((pa == 0) & (pb == 0), 0, out)
-
-    faces = []
-    for s in range(sectors):
-        if quads:
-            qa, qb = np.meshgrid(np.arange(r), np.arange(r), indexing="ij")
-            qa, qb = qa.ravel(), qb.ravel()
-            faces.append(np.stack([ids(s, qa, qb), ids(s, qa + 1, qb), ids(s, qa + 1, qb + 1), ids(s, qa, qb + 1)], 1))
-        else:
-            ta, tb = a[a + b <= r - 1], b[a + b <= r - 1]
-            faces.append(np.stack([ids(s, ta, tb), ids(s, ta + 1, tb), ids(s, ta, tb + 1)], 1))
-            ua, ub = a[a + b <= r - 2], b[a + b <= r - 2]
-            faces.append(np.stack([ids(s, ua + 1, ub), ids(s, ua + 1, ub + 1), ids(s, ua, ub + 1)], 1))
-    f = np.concatenate(faces).astype(np.int64)
-    n_vertices = 1 + sectors * per + (r if boundary else 0)
-    k = f.shape[1]
-    return Faces(corners=f.reshape(-1), offsets=np.arange(0, k * len(f) + 1, k), n_vertices=n_vertices)
 
 
 def ring_walk(topo, centre: int, start: int, depth: int) -> tuple[np.ndarray, np.ndarray]:
@@ -155,9 +117,8 @@ def invariant_block(s, k: int, parent: tuple, child: tuple):
     child_topo, cv, c_layer = child
     if len(pv) != len(cv) or not np.array_equal(p_layer, c_layer):
         return None, f"the child neighbourhood N_{k} has {len(cv)} vertices, the parent's {len(pv)}"
-    rows = s[cv]
-    sub = rows[:, pv].toarray()
-    if not np.allclose(np.abs(rows).sum(axis=1).A1, np.abs(sub).sum(axis=1), atol=1e-12, rtol=0):
+    sub = closed_block(s, cv, pv)
+    if sub is None:
         return None, f"the refined N_{k} depends on vertices outside N_{k}"
     if not _same_structure(parent_topo, pv, child_topo, cv):
         return None, f"the child and parent neighbourhoods N_{k} are not alike"

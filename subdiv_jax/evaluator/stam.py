@@ -1,5 +1,6 @@
 """Stam's tables of an extraordinary vertex: ``Pick_j A^k`` and the limit row, read off the
-scheme's own level-1 matrix of a canonical neighbourhood, cached per scheme, options and valence.
+scheme's own level-1 matrix of a canonical neighbourhood (:mod:`subdiv_jax.neighbourhood`),
+cached per scheme, options and valence.
 """
 
 from __future__ import annotations
@@ -7,10 +8,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-import scipy.sparse as sp
 
-from ..mesh import Faces, as_faces
-from ..topology import build_topology
+from ..neighbourhood import closed_block, refine_disk, ring_disk
 
 MAX_POWER = 60  # deepest level of Stam's recursion; below 2^-60 the limit point is used
 _EV_CACHE: dict = {}  # Stam's tables per (scheme, options, valence), shared by evaluators
@@ -32,23 +31,17 @@ def stam_tables(ev, n: int) -> _EVTables:
     key = ev._ev_key + (n,)
     if key in _EV_CACHE:
         return _EV_CACHE[key]
-    from ..plan import plan as make_plan
-
     pt = ev._patches
-    faces, f0 = pt.canonical(n)
-    p = make_plan(faces, ev.scheme, 1, **ev._scheme_options)
-    s = p.matrix().tocsr()
-    t0 = build_topology(as_faces(faces))
-    fine = Faces(*_faces_csr(p.faces_at(1)), n_vertices=p.n_out)
-    t1 = build_topology(fine)
-    h0 = np.array([t0.faces.offsets[f0]])
+    disk = refine_disk(ring_disk(n, pt.ev_rings, pt.quads), ev.scheme, 1, ev._scheme_options)
+    t0, t1 = disk.parent, disk.child
+    h0 = np.array([t0.faces.offsets[0]])  # face 0 has its corner 0 at the centre
     c0 = pt.ev_points(t0, h0, n)[0]
     n_children = len(pt.CHILD)
-    kids = pt.child_face(t0.faces, np.full(n_children, f0), np.arange(n_children))
+    kids = pt.child_face(t0.faces, np.zeros(n_children, dtype=np.int64), np.arange(n_children))
     hk = t1.faces.offsets[kids]
     c1 = pt.ev_points(t1, hk[:1], n)[0]
-    a = _restrict(s, c1, c0, "extended subdivision matrix")
-    picks = [_restrict(s, pt.grid_points(t1, hk[j : j + 1])[0], c0, "sub-patch") for j in range(1, 4)]
+    a = _restrict(disk.matrix, c1, c0, "extended subdivision matrix")
+    picks = [_restrict(disk.matrix, pt.grid_points(t1, hk[j : j + 1])[0], c0, "sub-patch") for j in range(1, 4)]
     powers = np.empty((MAX_POWER + 1,) + a.shape)
     powers[0] = np.eye(len(c0))
     for k in range(1, MAX_POWER + 1):
@@ -62,15 +55,8 @@ def stam_tables(ev, n: int) -> _EVTables:
     return _EV_CACHE[key]
 
 
-def _restrict(s: sp.csr_matrix, rows: np.ndarray, cols: np.ndarray, what: str) -> np.ndarray:
-    block = s[rows].toarray()
-    inside = block[:, cols]
-    if not np.allclose(inside.sum(axis=1), 1.0, atol=1e-12) or not np.allclose(block.sum(axis=1), inside.sum(axis=1)):
+def _restrict(s, rows: np.ndarray, cols: np.ndarray, what: str) -> np.ndarray:
+    block = closed_block(s, rows, cols)
+    if block is None:
         raise AssertionError(f"the {what} needs points outside the canonical neighbourhood")
-    return inside
-
-
-def _faces_csr(arr: np.ndarray):
-    arr = np.asarray(arr)
-    valid = arr >= 0
-    return arr[valid].astype(np.int64), np.concatenate([[0], np.cumsum(valid.sum(axis=1))]).astype(np.int64)
+    return block
