@@ -67,7 +67,6 @@ def prepare(
     crease_method: str = "uniform",
     dtype=None,
     levels: int | None = None,
-    stacklevel: int = 2,
 ) -> Prepared:
     """Check the mesh, the scheme (a name or a scheme object) and the shared options, build the
     topology and the level-0 sharpness; warn about non-manifold vertices (made sharp corners).
@@ -78,7 +77,6 @@ def prepare(
         scheme_options: the keyword options of the scheme.
         levels: refinement levels to check the output size for (:func:`check_output_size`),
             before the topology is built; ``None``: no check.
-        stacklevel: of the warning, counted from this function (the user's call of ``plan``).
 
     Raises:
         SubdivError: any problem with the input, with the offending face, edge or vertex named.
@@ -109,7 +107,7 @@ def prepare(
                 f"{len(bad)} non-manifold vertices (several fans of faces meet there) are made "
                 f"infinitely sharp corners, as OpenSubdiv does: {bad[:10]}{' ...' if len(bad) > 10 else ''}"
             ),
-            stacklevel=stacklevel + 1,
+            stacklevel=3,  # the call of sj.plan or sj.evaluator
         )
     return Prepared(
         scheme=scheme, scheme_options=scheme_options, rules=rules, faces=base, topo=topo, sharp=sharp,

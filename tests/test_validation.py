@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import grid, perturbed
+from conftest import bowtie, grid, perturbed
 
 import subdiv_jax as sj
 from subdiv_jax import errors
@@ -88,6 +88,15 @@ def test_bad_options(kwargs, error, pattern):
     _, f = grid(5)
     with pytest.raises(error, match=pattern):
         sj.plan(f, "loop", 1, **kwargs)
+
+
+def test_non_manifold_warning_points_at_the_call():
+    """sj.plan and sj.evaluator share the warning (subdiv_jax.prepared): it names the caller's line."""
+    _, f = bowtie()
+    for build in (lambda: sj.plan(f, "loop", 1), lambda: sj.evaluator(f, "loop")):
+        with pytest.warns(errors.NonManifoldVertexWarning, match=r"several fans of faces meet there\) .*\[0\]") as record:
+            build()
+        assert record[0].filename == __file__
 
 
 def test_bad_scheme_and_levels():

@@ -256,7 +256,7 @@ def evaluator(
     prep = prepare(
         faces, scheme, scheme_options, n_vertices=n_vertices, boundary=boundary, creases=creases,
         crease_sharpness=crease_sharpness, corners=corners, corner_sharpness=corner_sharpness,
-        crease_method=crease_method, dtype=dtype, stacklevel=2,
+        crease_method=crease_method, dtype=dtype,
     )
     patch_error = prep.rules.patch_error()
     if patch_error is not None:
