@@ -332,16 +332,21 @@ def test_recovers_a_known_cage(recovered, truth):
     assert np.array_equal(result.faces, CAGE_F)
 
 
-def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
-    """``solver="direct"``: with the correspondences and robust weights frozen, its cage zeroes
-    the gradient of the same energy the optimistix solvers minimise (:func:`losses.residuals`),
-    with the surface-to-scan, point-to-point and fairness terms and a robust loss all on."""
+def _direct_problem(truth) -> solve.Problem:
+    """The known cage's level problem: its plan and the scan (points and mesh) of its surface."""
     target, surf, faces = truth
     from scipy.spatial import cKDTree
 
     plan = sj.plan(CAGE_F, "loop", LEVELS)
-    problem = solve.Problem(plan=plan, cage_faces=CAGE_F, points=target.points, normals=target.normals,
-                            tree=cKDTree(target.points), scan_index=correspond.ClosestPoints(surf, faces))
+    return solve.Problem(plan=plan, cage_faces=CAGE_F, points=target.points, normals=target.normals,
+                         tree=cKDTree(target.points), scan_index=correspond.ClosestPoints(surf, faces))
+
+
+def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
+    """``solver="direct"``: with the correspondences and robust weights frozen, its cage zeroes
+    the gradient of the same energy the optimistix solvers minimise (:func:`losses.residuals`),
+    with the surface-to-scan, point-to-point and fairness terms and a robust loss all on."""
+    problem = _direct_problem(truth)
     loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=0.5, s2t_point_weight=0.1, fairness=1e-3,
                               fairness_of="displacement", robust="cauchy", robust_scale=None, max_iterations=1,
                               tol=0.0, candidates=None)
@@ -358,12 +363,7 @@ def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
 def test_metis_order_solves_the_same_system(truth, monkeypatch):
     """The large systems' METIS order (:class:`direct.FillOrder`, forced on a small one here)
     gives the minimum-degree order's solution, and keeps the order it found for later matrices."""
-    target, surf, faces = truth
-    from scipy.spatial import cKDTree
-
-    plan = sj.plan(CAGE_F, "loop", LEVELS)
-    problem = solve.Problem(plan=plan, cage_faces=CAGE_F, points=target.points, normals=target.normals,
-                            tree=cKDTree(target.points), scan_index=correspond.ClosestPoints(surf, faces))
+    problem = _direct_problem(truth)
     loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=1.0, s2t_point_weight=0.0, fairness=1e-4,
                               fairness_of="displacement", robust="l2", robust_scale=None, max_iterations=1,
                               tol=0.0, candidates=None)
