@@ -1,5 +1,8 @@
 """Errors raised for bad input. Every one is a ``ValueError`` and a :class:`SubdivError`."""
 
+import os
+import sys
+
 
 class SubdivError(ValueError):
     """Base class of every error about bad input to subdiv_jax."""
@@ -68,3 +71,13 @@ class PerformanceWarning(UserWarning):
 
 class PrecisionWarning(UserWarning):
     """Digits would be lost: a cage wider than the plan's weights (build the plan with that dtype)."""
+
+
+def outside_stacklevel() -> int:
+    """The ``stacklevel`` for ``warnings.warn`` that names the first caller outside this package
+    (equinox's method wrappers skipped too): the user's line that called in."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    level, frame = 1, sys._getframe(1)
+    while frame is not None and (frame.f_code.co_filename.startswith(here) or f"{os.sep}equinox{os.sep}" in frame.f_code.co_filename):
+        frame, level = frame.f_back, level + 1
+    return level

@@ -34,7 +34,7 @@ from jaxtyping import Array, Float, Int
 
 from . import creases as crease_rules
 from . import limit as limit_rules
-from .errors import NonFiniteError, OptionError, PerformanceWarning, PrecisionWarning, VertexCountError
+from .errors import NonFiniteError, OptionError, PerformanceWarning, PrecisionWarning, VertexCountError, outside_stacklevel
 from .level_maps import HostTerm, LevelMap, compose, csr, host_levels_of, host_maps, packed_level, refine, working
 from .mesh import Faces, as_faces
 from .parameters import checked_bounds, override_parameters, sharpness_bounds
@@ -159,7 +159,7 @@ class Plan(eqx.Module):
         if maps is None:
             warnings.warn(PerformanceWarning(
                 f"plan.tangents/plan.normals build the tangent masks on the host at every call of a plan built "
-                f"without them: {fix}"), stacklevel=3)
+                f"without them: {fix}"), stacklevel=outside_stacklevel())
             maps = limit_rules.LimitStencils.from_masks(self._limit_masks(), self._dtype(), position=False)
         if maps.tangent1 is None:
             raise OptionError(f"no limit tangents: {maps.tangent_error}")

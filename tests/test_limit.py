@@ -429,16 +429,18 @@ def test_tangent_masks_are_built_once(monkeypatch):
     assert (len(built), len(packed)) == (1, 1)
     # A plan built without them still answers (outside scripts call plan.normals), but says each
     # time that it rebuilds the masks and what builds them once.
-    with pytest.warns(PerformanceWarning, match=r"every call.*tangents=True.*with_tangent_masks"):
+    with pytest.warns(PerformanceWarning, match=r"every call.*tangents=True.*with_tangent_masks") as warned:
         np.testing.assert_array_equal(np.asarray(plain.normals(v)), np.asarray(p.normals(v)))
+        plain.tangents(v)
+    assert [w.filename for w in warned] == [__file__] * 2  # the caller's lines
     with pytest.warns(PerformanceWarning, match="with_tangent_masks"):
         jax.jit(lambda c: plain.normals(c))(v)
-    assert (len(built), len(packed)) == (3, 3)
+    assert (len(built), len(packed)) == (4, 4)
     q = plain.with_tangent_masks()
-    assert (len(built), len(packed)) == (4, 4) and q.with_tangent_masks() is q
+    assert (len(built), len(packed)) == (5, 5) and q.with_tangent_masks() is q
     for _ in range(3):
         q.tangents(v), q.normals(v)
-    assert (len(built), len(packed)) == (4, 4)
+    assert (len(built), len(packed)) == (5, 5)
     np.testing.assert_array_equal(np.asarray(q.normals(v)), np.asarray(p.normals(v)))
 
 
