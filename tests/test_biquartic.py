@@ -122,14 +122,11 @@ def test_regular_mask_is_degree_four_b_spline():
 
 
 @pytest.mark.parametrize("name", sorted(ZOO))
-def test_affine_invariance(name):
-    v, f = perturbed(name)
-    p = sj.plan(f, BQ, 1)
-    np.testing.assert_allclose(np.asarray(p.matrix().sum(axis=1)).ravel(), 1, atol=1e-13)
-    a = np.array([[1.0, 0.3, -0.2], [0.1, 0.9, 0.4], [-0.3, 0.2, 1.1]])
-    b = np.array([0.5, -1.0, 2.0])
-    np.testing.assert_allclose(p(v @ a.T + b), np.asarray(p(v)) @ a.T + b, atol=1e-12)
-    assert p.matrix().min() >= 0  # a convex combination
+def test_weights_are_a_convex_combination(name):
+    """Biquartic's own property (rows summing to 1 and affine invariance are the contract's):
+    every weight is non-negative."""
+    _, f = perturbed(name)
+    assert sj.plan(f, BQ, 1).matrix().min() >= 0
 
 
 # ---------------------------------------------------------------- connectivity

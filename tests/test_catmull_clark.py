@@ -132,17 +132,6 @@ def test_semi_sharp_crease_blends():
     np.testing.assert_allclose(out[:, 2], 1.0, atol=1e-15)
 
 
-def test_affine_invariance_and_factorised(zoo_mesh):
-    _, v, f = zoo_mesh
-    v = v + 0.05 * np.random.default_rng(0).standard_normal(v.shape)
-    p = sj.plan(f, CC, 2)
-    rng = np.random.default_rng(1)
-    a, b = rng.standard_normal((3, 3)), rng.standard_normal(3)
-    np.testing.assert_allclose(np.asarray(p(v @ a.T + b)), np.asarray(p(v)) @ a.T + b, atol=1e-12)
-    q = sj.plan(f, CC, 2, evaluation="factorised")
-    np.testing.assert_allclose(np.asarray(q(v)), np.asarray(p(v)), atol=1e-13)
-
-
 def test_mixed_polygons_as_padded_array_and_list():
     f_list = [[0, 1, 2, 3, 4], [0, 4, 5], [4, 3, 6, 5]]
     padded = np.array([[0, 1, 2, 3, 4], [0, 4, 5, -1, -1], [4, 3, 6, 5, -1]])

@@ -17,7 +17,7 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import CLOSED, CUBE_F, CUBE_V, ZOO, bowtie, grid, mixed_polygons, perturbed, prism, quad_grid, row, signed_volume
+from conftest import CUBE_F, CUBE_V, ZOO, bowtie, grid, mixed_polygons, perturbed, prism, quad_grid, row, signed_volume
 from jax.test_util import check_grads
 
 import subdiv_jax as sj
@@ -58,16 +58,6 @@ def test_published_values():
     np.testing.assert_allclose(alpha(4), [9 / 16, 3 / 16, 1 / 16, 3 / 16], atol=1e-15)
     for n in range(3, 12):
         assert alpha(n).sum() == pytest.approx(1, abs=1e-15)
-
-
-@pytest.mark.parametrize("name", sorted(ZOO))
-def test_affine_invariance(name):
-    v, f = perturbed(name)
-    p = sj.plan(f, DS, 2)
-    np.testing.assert_allclose(np.asarray(p.matrix().sum(axis=1)).ravel(), 1, atol=1e-13)
-    a = np.array([[1.0, 0.3, -0.2], [0.1, 0.9, 0.4], [-0.3, 0.2, 1.1]])
-    b = np.array([0.5, -1.0, 2.0])
-    np.testing.assert_allclose(p(v @ a.T + b), np.asarray(p(v)) @ a.T + b, atol=1e-12)
 
 
 # ---------------------------------------------------------------- connectivity
@@ -279,9 +269,3 @@ def test_pymeshlab_closed_quads_same_faces_other_weights():
         )
 
 
-@pytest.mark.parametrize("name", CLOSED)
-def test_levels_and_factorised_agree(name):
-    v, f = perturbed(name)
-    a = sj.plan(f, DS, 2)(v)
-    b = sj.plan(f, DS, 2, evaluation="factorised")(v)
-    np.testing.assert_allclose(a, b, atol=1e-12)

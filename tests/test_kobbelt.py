@@ -258,16 +258,6 @@ def test_interpolates_counts_and_faces(name):
         np.testing.assert_array_equal(levels[k][: len(levels[k - 1])], levels[k - 1])
 
 
-@pytest.mark.parametrize("name", sorted(ZOO))
-def test_affine_invariance(name):
-    v, f = ZOO[name]
-    p = sj.plan(f, "kobbelt", 2)
-    np.testing.assert_allclose(np.asarray(p.matrix().sum(axis=1)).ravel(), 1.0, atol=1e-14)
-    rng = np.random.default_rng(0)
-    a, b = rng.standard_normal((3, 3)), rng.standard_normal(3)
-    np.testing.assert_allclose(np.asarray(p(v @ a.T + b)), np.asarray(p(v)) @ a.T + b, atol=1e-12)
-
-
 @pytest.mark.parametrize("name", ["grid", "disk5"])
 def test_planar_input_stays_planar(name):
     v, f = ZOO[name]

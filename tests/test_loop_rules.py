@@ -239,14 +239,6 @@ def test_nonmanifold_vertex_is_made_sharp_and_reported():
 # ---------------------------------------------------------------- evaluation, dtype, batching
 
 
-def test_factorised_equals_levels():
-    v, f = perturbed("valence_3_and_8")
-    a = sj.plan(f, "loop", 3)
-    b = sj.plan(f, "loop", 3, evaluation="factorised")
-    np.testing.assert_allclose(np.asarray(a(v)), np.asarray(b(v)), atol=1e-13)
-    np.testing.assert_allclose((a.matrix() - b.matrix()).toarray(), 0, atol=1e-14)
-
-
 def test_float32_cage_stays_float32():
     v, f = perturbed("icosahedron")
     p = sj.plan(f, "loop", 2)

@@ -66,16 +66,6 @@ def test_two_steps_give_the_four_direction_box_spline():
     assert n_inner > 20
 
 
-@pytest.mark.parametrize("name", sorted(ZOO))
-def test_affine_invariance(name):
-    v, f = perturbed(name)
-    p = sj.plan(f, ME, 2)
-    np.testing.assert_allclose(np.asarray(p.matrix().sum(axis=1)).ravel(), 1, atol=1e-13)
-    a = np.array([[1.0, 0.3, -0.2], [0.1, 0.9, 0.4], [-0.3, 0.2, 1.1]])
-    b = np.array([0.5, -1.0, 2.0])
-    np.testing.assert_allclose(p(v @ a.T + b), np.asarray(p(v)) @ a.T + b, atol=1e-12)
-
-
 # ---------------------------------------------------------------- connectivity
 
 

@@ -6,12 +6,10 @@ and pymeshlab's ``meshing_surface_subdivision_midpoint``; compared order-indepen
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
 from conftest import ZOO, grid, perturbed
-from jax.test_util import check_grads
 from opensubdiv_refs import match
 
 import subdiv_jax as sj
@@ -104,17 +102,6 @@ def test_pymeshlab_midpoint(name):
     ours, faces = sj.subdivide(v, f, "midpoint", 2)
     err, _ = match(ours, faces, m.vertex_matrix(), m.face_matrix(), _diag(v))
     assert err < 1e-12
-
-
-def test_gradient_is_the_transposed_matrix():
-    v, f = perturbed("icosahedron")
-    p = sj.plan(f, "midpoint", 2)
-    check_grads(p, (jnp.asarray(v),), order=1, modes=["rev"])
-    m = p.matrix()
-    import jax
-
-    g = jax.grad(lambda c: jnp.sum(p(c) ** 2))(jnp.asarray(v))
-    np.testing.assert_allclose(np.asarray(g), 2 * m.T @ (m @ v), atol=1e-12)
 
 
 def test_errors():
