@@ -6,6 +6,8 @@ sizes, so that the solver compiles a few times only.
 
 from __future__ import annotations
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -245,7 +247,9 @@ def test_repair_makes_manifold():
     assert cage.manifold_problem(f, len(v)) is not None
     rv, rf = cage.repair(v, f)
     assert cage.manifold_problem(rf, len(rv)) is None
-    sj.plan(rf, "loop", 1)  # and the scheme takes it, without a non-manifold warning
+    with warnings.catch_warnings():  # and the scheme takes it, without a non-manifold warning
+        warnings.simplefilter("error", sj.errors.NonManifoldVertexWarning)
+        assert sj.plan(rf, "loop", 1).n_in == len(rv)
 
 
 def _slit(v, f, n_slits=5, seed=1):
@@ -308,7 +312,13 @@ def test_polygon_split_for_catmull_clark():
     sel[:5] = True
     nv, nf = adaptive.split_faces(v, f, sel, "catmull_clark")
     assert cage.manifold_problem(nf, len(nv)) is None
-    sj.plan(nf, "catmull_clark", 1)
+    # a selected n-gon becomes n quads about its centroid; the old vertices stay where they were
+    sizes = sj.as_faces(f, len(v)).sizes
+    new_sizes = sj.as_faces(nf, len(nv)).sizes
+    assert len(new_sizes) == len(f) - 5 + int(sizes[:5].sum())
+    assert int(np.sum(new_sizes == 4)) >= int(sizes[:5].sum())
+    np.testing.assert_array_equal(nv[: len(v)], v)
+    assert sj.plan(nf, "catmull_clark", 1).n_in == len(nv)
 
 
 # ------------------------------------------------------------------------------------- fits

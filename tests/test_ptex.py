@@ -420,7 +420,7 @@ def test_walk_degenerate_steps_give_no_nan(key):
         if not delta.any():
             np.testing.assert_array_equal(np.asarray(f_new), fid)
             np.testing.assert_array_equal(uv_new, uv)
-    _at(_evaluator(key), v, np.asarray(f_new), uv_new)  # valid footpoints
+    assert np.all(np.isfinite(np.asarray(_at(_evaluator(key), v, np.asarray(f_new), uv_new))))  # valid footpoints
 
 
 def test_walk_under_vmap_and_with_few_crossings():
