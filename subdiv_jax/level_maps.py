@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Int
 
-from .stencil import Stencil
+from .stencil import Stencil, on_device
 
 
 class ParameterMap(eqx.Module):
@@ -107,7 +107,7 @@ def packed_level(base: sp.csr_matrix, terms: list[HostTerm], dtype, executor=Non
     return lambda: LevelMap(
         base=made[0](),
         terms=tuple(
-            ParameterMap(stencil=st(), index=None if t.index is None else jnp.asarray(t.index, dtype=jnp.int32),
+            ParameterMap(stencil=st(), index=None if t.index is None else on_device(t.index, np.int32),
                          name=t.name, rows=t.rows)
             for st, t in zip(made[1:], terms)
         ),

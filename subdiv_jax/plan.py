@@ -42,7 +42,7 @@ from .plan_info import PlanInfo, masks_from_inputs
 from .prepared import Prepared, prepare
 from .schemes import SCHEMES
 from .schemes.base import Scheme
-from .stencil import Stencil
+from .stencil import Stencil, on_device
 
 #: Schemes whose maps are affine in a fading crease's sharpness (``learnable_sharpness=True``;
 #: the schemes' ``LEARNABLE_SHARPNESS`` trait).
@@ -501,16 +501,16 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
         limit=limit_rules.limit_masks(rules, topo, sharp, levels) if masks else None,
     )
     limit_maps = limit_rules.LimitStencils.from_masks(info.limit, dtype, position=limit) if masks else None
-    face_levels = tuple(jnp.asarray(f.as_array(), dtype=jnp.int32) for f in all_faces)
-    counts = jnp.asarray([(f.n_vertices, f.n_faces) for f in all_faces], dtype=jnp.int32)
+    face_levels = tuple(on_device(f.as_array(), np.int32) for f in all_faces)
+    counts = on_device([(f.n_vertices, f.n_faces) for f in all_faces], np.int32)
     if evaluation == "factorised" and host_levels:
         composed = Stencil.factorised([b for b, _ in host_levels], dtype=dtype)
         return Plan(level_maps=(), composed=composed, params={}, face_levels=face_levels, counts=counts, info=info,
                     limit_maps=limit_maps)
     maps = tuple(made() for made in pending)
-    params = {name: jnp.asarray(table, dtype=dtype) for name, table in parameters.items()}
+    params = {name: on_device(table, dtype) for name, table in parameters.items()}
     bounds = {}
     if "crease_sharpness" in parameters:
-        bounds["crease_sharpness"] = jnp.asarray(sharpness_bounds(parameters["crease_sharpness"], levels))
+        bounds["crease_sharpness"] = on_device(sharpness_bounds(parameters["crease_sharpness"], levels))
     return Plan(level_maps=maps, composed=None, params=params, face_levels=face_levels, counts=counts, info=info,
                 limit_maps=limit_maps, param_bounds=bounds)
