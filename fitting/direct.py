@@ -57,21 +57,22 @@ class FillOrder:
 
     def __init__(self):
         self.perm = None  # [3N]: the unknown taken k-th
-        self.found = False
+        self.size = None  # the systems' size it was found for
 
     def __call__(self, matrix: sp.spmatrix) -> np.ndarray | None:
-        if not self.found and matrix.shape[0] >= METIS_FROM:
-            import pymetis
+        if matrix.shape[0] != self.size:  # the first matrix (a system of another size: found anew)
+            self.size, self.perm = matrix.shape[0], None
+            if self.size >= METIS_FROM:
+                import pymetis
 
-            n = matrix.shape[0] // 3
-            coo = sp.coo_matrix(matrix)
-            graph = sp.csr_matrix((np.ones(coo.nnz), (coo.row % n, coo.col % n)), shape=(n, n))
-            graph.setdiag(0)
-            graph.eliminate_zeros()
-            adjacency = pymetis.CSRAdjacency(graph.indptr.astype(np.int32), graph.indices.astype(np.int32))
-            vertex = np.asarray(pymetis.nested_dissection(adjacency)[0], dtype=np.int64)
-            self.perm = (np.arange(3)[None, :] * n + vertex[:, None]).ravel()
-        self.found = True
+                n = self.size // 3
+                coo = sp.coo_matrix(matrix)
+                graph = sp.csr_matrix((np.ones(coo.nnz), (coo.row % n, coo.col % n)), shape=(n, n))
+                graph.setdiag(0)
+                graph.eliminate_zeros()
+                adjacency = pymetis.CSRAdjacency(graph.indptr.astype(np.int32), graph.indices.astype(np.int32))
+                vertex = np.asarray(pymetis.nested_dissection(adjacency)[0], dtype=np.int64)
+                self.perm = (np.arange(3)[None, :] * n + vertex[:, None]).ravel()
         return self.perm
 
 

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 import pytest
+import scipy.sparse as sp
 import trimesh
 from conftest import bowtie, load_scan
 
@@ -393,6 +394,11 @@ def test_metis_order_solves_the_same_system(truth, monkeypatch):
     assert np.abs(x - y).max() <= 1e-9 * np.abs(x).max()
     by_metis.minimiser(solve.correspondences(problem, y, None), weights)
     assert by_metis.order.perm is perm
+    # an order is never applied to a system of another size: it is found anew
+    small = sp.identity(3 * len(x0) - 3, format="csc")
+    rhs = np.arange(small.shape[0], dtype=np.float64)
+    np.testing.assert_array_equal(direct.spd_solve(small, rhs, by_metis.order), rhs)
+    assert len(by_metis.order.perm) == small.shape[0]
 
 
 def test_direct_fit_recovers_a_known_cage(truth, recovered):
