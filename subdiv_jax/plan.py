@@ -212,7 +212,7 @@ class Plan(eqx.Module):
                     f"only {np.dtype(self._dtype()).name} precision: build the plan with dtype={cage.dtype.name} "
                     "(the default under jax_enable_x64)"
                 ),
-                stacklevel=3,
+                stacklevel=outside_stacklevel(),
             )
         return cage
 

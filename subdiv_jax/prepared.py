@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import creases as crease_rules
-from .errors import NonManifoldVertexWarning, OptionError
+from .errors import NonManifoldVertexWarning, OptionError, outside_stacklevel
 from .mesh import Faces, as_faces, require_arity
 from .schemes import SCHEMES, named
 from .schemes.base import Scheme
@@ -107,7 +107,7 @@ def prepare(
                 f"{len(bad)} non-manifold vertices (several fans of faces meet there) are made "
                 f"infinitely sharp corners, as OpenSubdiv does: {bad[:10]}{' ...' if len(bad) > 10 else ''}"
             ),
-            stacklevel=3,  # the call of sj.plan or sj.evaluator
+            stacklevel=outside_stacklevel(),  # the call of sj.plan or sj.evaluator
         )
     return Prepared(
         scheme=scheme, scheme_options=scheme_options, rules=rules, faces=base, topo=topo, sharp=sharp,

@@ -143,8 +143,9 @@ def test_wider_cage_than_plan_warns():
     verts, faces = _sphere()
     with jax.enable_x64(True):
         p = sj.plan(faces, "loop", levels=1, dtype=np.float32)
-        with pytest.warns(PrecisionWarning, match="float32 weights"):
+        with pytest.warns(PrecisionWarning, match="float32 weights") as warned:
             p(jnp.asarray(verts, jnp.float64))
+        assert [w.filename for w in warned] == [__file__]  # the caller's line, not the library's
         q = sj.plan(faces, "loop", levels=1)
         assert q.level_maps[0].base.forward[0].weight.dtype == jnp.float64
 
