@@ -6,7 +6,8 @@ the straightforward ``S^T G S`` of each block over the refined mesh's pattern (w
 ``fitting.direct`` did before), in one run; both on the same random weights, checked equal.
 Then the factorisation of the assembled ``3N x 3N`` system (point-to-plane weights along random
 normals, fairness 1e-4): SuperLU in its own minimum-degree order of ``A^T + A`` (before) against
-the cached METIS order of :class:`fitting.direct.FillOrder` (now; its first call finds the order).
+the cached METIS order of :class:`fitting.direct.FillOrder` (its first call finds the order), by
+SuperLU and by :func:`fitting.direct.spd_solve` (CHOLMOD where the ``cholmod`` extra is installed).
 
     python benchmarks/bench_direct.py                     # spot's 500-vertex cage, Loop x3, 20,000 points
     python benchmarks/bench_direct.py --cage 1000 --points 50000
@@ -133,12 +134,14 @@ def main(argv=None) -> int:
     order(matrix)
     t_order = time.perf_counter() - t0
     t_old, x_old = median_time(before, args.repeats)
+    t_lu, x_lu = median_time(lambda: direct._superlu_solve(matrix, rhs, order(matrix)), args.repeats)
     t_new, x_new = median_time(lambda: direct.spd_solve(matrix, rhs, order), args.repeats)
-    res = max(np.linalg.norm(matrix @ x - rhs) / np.linalg.norm(rhs) for x in (x_old, x_new))
+    res = max(np.linalg.norm(matrix @ x - rhs) / np.linalg.norm(rhs) for x in (x_old, x_lu, x_new))
     print(f"\n| factorisation + solve of the {3 * n} x {3 * n} system ({matrix.nnz:,} non-zeros) | s | ratio |")
     print("|---|---|---|")
-    print(f"| SuperLU, its minimum-degree order of A^T + A (before) | {t_old:.3f} | 1 |")
-    print(f"| SuperLU in the cached METIS order (now) | {t_new:.3f} | {t_new / t_old:.2f}x |")
+    print(f"| SuperLU, its minimum-degree order of A^T + A | {t_old:.3f} | 1 |")
+    print(f"| SuperLU in the cached METIS order | {t_lu:.3f} | {t_lu / t_old:.2f}x |")
+    print(f"| spd_solve in the cached METIS order ({direct.factorisation()}) | {t_new:.3f} | {t_new / t_old:.2f}x |")
     print(f"the METIS order, found once per level: {t_order:.3f} s; largest relative residual {res:.1e}")
     return 0
 

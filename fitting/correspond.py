@@ -5,15 +5,22 @@ the closest point on the mesh, its triangle and its barycentric coordinates. Thi
 finds *footpoints*: for fixed ``(triangle, barycentric)`` pairs a footpoint on the refined surface
 ``S @ cage`` is linear in the cage, so the scan-to-surface residuals are linear too.
 
-Two kinds of query:
+Three kinds of query (``search``):
 
-* **exact** (the default): libigl's axis-aligned bounding-box tree (``igl.AABB``), built on the
+* ``"exact"``: libigl's axis-aligned bounding-box tree (``igl.AABB``, float64), built on the
   first exact query; the barycentric coordinates come from its closest point (a degenerate
   triangle's from the projection below). Measured against the candidate search below with 8 candidates
   (``benchmarks/bench_closest.py``, the two queries of a fitting iteration on three scans):
   1.5-2.9x faster on five of six, 0.81x on the sixth, and exact where the candidates missed by
   up to 2.3e-4 of the diagonal. (It replaced the candidate search's certification rounds.)
-* **candidates** (``exact=False``, what ``FitOptions(candidates=k)`` asks of the fit's
+* ``"bvh"`` (what the fit's iterations use, :class:`fitting.FitOptions` ``search``): fcpw's
+  bounding-volume hierarchy in float32 (coordinates taken relative to the mesh's centre) finds the
+  triangle, and the footpoint is then projected onto that triangle in float64. Where two
+  triangles are within float32 rounding of each other the other one may win, so a distance can
+  exceed the exact one by float32 rounding of the mesh's size (at most 4e-8 of the diagonal on
+  the bunny's 640k refined triangles). Building and querying the 640k triangles' tree is
+  3-4x faster than libigl's (``benchmarks/bench_closest.py --scale``).
+* ``"candidates"`` (what ``FitOptions(candidates=k)`` asks of the fit's
   iterations): k-d trees (``scipy.spatial.cKDTree``) of triangle centroids give the ``k`` nearest
   centroids of each query point, each candidate is projected exactly and the nearest projection
   wins; a point whose true closest triangle is not among them gets a slightly farther footpoint.
@@ -32,8 +39,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Candidates per query point of an ``exact=False`` query.
+from subdiv_jax.errors import OptionError
+
+from .errors import FitError
+
+#: Candidates per query point of a ``search="candidates"`` query.
 DEFAULT_K = 8
+#: The kinds of query (module docstring).
+SEARCHES = ("exact", "bvh", "candidates")
 _TIER_FACTOR = 4.0
 # Candidate projections per numpy chunk (keeps the temporaries in cache).
 _CHUNK = 16384
@@ -152,7 +165,7 @@ class ClosestPoints:
     Args:
         vertices: ``[V, 3]`` float.
         triangles: ``[F, 3]`` int.
-        k: candidates per query point of an ``exact=False`` query.
+        k: candidates per query point of a ``search="candidates"`` query.
     """
 
     def __init__(self, vertices, triangles, *, k: int = DEFAULT_K):
@@ -162,13 +175,24 @@ class ClosestPoints:
             raise ValueError(f"triangles must be a non-empty [F, 3] array, got {self.triangles.shape}")
         self.k = int(k)
         self._aabb = None
+        self._bvh = None
         self._tiers = None
 
-    def query(self, points, *, exact: bool = True) -> Footpoints:
-        """Closest points on the mesh of ``points [M, 3]``: exact, or (``exact=False``) the best
-        of the ``k`` triangles with the nearest centroids (each projection still exact)."""
+    def query(self, points, *, search: str = "exact") -> Footpoints:
+        """Closest points on the mesh of ``points [M, 3]`` by one of :data:`SEARCHES`: exact
+        (libigl), ``"bvh"`` (fcpw's float32 tree picks the triangle, the footpoint is projected
+        in float64) or ``"candidates"`` (the best of the ``k`` triangles with the nearest
+        centroids, each projection exact)."""
+        if search not in SEARCHES:
+            raise OptionError(f"search must be one of {SEARCHES}, got {search!r}")
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        if exact:
+        if search == "bvh":
+            if not np.isfinite(p).all():
+                raise FitError(f"closest points asked for {int((~np.isfinite(p).any(axis=1)).sum())} non-finite points")
+            face = self._bvh_faces(p)
+            corners = self.vertices[self.triangles[face]]
+            bary, d2 = _project(p, corners)
+        elif search == "exact":
             if self._aabb is None:
                 import igl
 
@@ -186,6 +210,27 @@ class ClosestPoints:
             corners = self._corners[face]
         closest = np.einsum("mi,mij->mj", bary, corners)
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
+
+    def _bvh_faces(self, p) -> np.ndarray:
+        """``[M]`` the triangle fcpw's float32 tree finds closest to each of ``p [M, 3]``."""
+        import fcpw
+
+        if self._bvh is None:
+            centre = 0.5 * (self.vertices.min(axis=0) + self.vertices.max(axis=0))
+            scene = fcpw.scene_3D()
+            scene.set_object_count(1)
+            scene.set_object_vertices(np.asfortranarray(self.vertices - centre, dtype=np.float32), 0)
+            scene.set_object_triangles(np.asfortranarray(self.triangles, dtype=np.int32), 0)
+            scene.build(fcpw.aggregate_type.bvh_longest_axis_center, True)
+            self._bvh = (scene, centre)
+        scene, centre = self._bvh
+        found = fcpw.interaction_3D_list()
+        query = np.asfortranarray(p - centre, dtype=np.float32)
+        scene.find_closest_points(query, np.full(len(p), np.inf, dtype=np.float32), found)
+        face = np.fromiter((hit.primitive_index for hit in found), dtype=np.int64, count=len(p))
+        if len(face) and (face.min() < 0 or face.max() >= len(self.triangles)):
+            raise FitError("fcpw's closest-point search found no triangle for some points (a mesh of non-finite vertices?)")
+        return face
 
     @functools.cached_property
     def _corners(self) -> np.ndarray:

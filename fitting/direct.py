@@ -26,7 +26,8 @@ refined vertex ``u = u_plane m m^T + u_point I`` on itself. The six distinct ``N
 On spot's 500-vertex cage (Loop x3, 20,000 points) this assembly takes about half the time of
 six ``S^T G S`` products over the refined mesh's pattern, a quarter at 1000 vertices
 (``benchmarks/bench_direct.py``). The
-``3N x 3N`` system is factorised by SuperLU (:data:`SPD_FACTOR`). This is the exact minimiser of
+``3N x 3N`` system is factorised by CHOLMOD's supernodal Cholesky where the optional ``cholmod``
+extra (CVXOPT) is installed, else by SuperLU (:data:`SPD_FACTOR`): :func:`spd_solve`. This is the exact minimiser of
 what the Gauss-Newton solve with conjugate gradients approaches in several steps, on the host,
 with no program to trace or compile.
 """
@@ -123,25 +124,69 @@ class DirectSolver:
 
 
 def spd_solve(matrix: sp.spmatrix, rhs: np.ndarray, order: FillOrder) -> np.ndarray:
-    """``matrix^-1 rhs`` of a symmetric positive definite ``3N x 3N`` sparse matrix (SuperLU,
-    :data:`SPD_FACTOR`, in the fill-reducing ``order``).
+    """``matrix^-1 rhs`` of a symmetric positive definite ``3N x 3N`` sparse matrix, in the
+    fill-reducing ``order``: a supernodal Cholesky factorisation (CHOLMOD) where the optional
+    ``cholmod`` extra is installed (:func:`factorisation`), else SuperLU (:data:`SPD_FACTOR`).
+    A matrix CHOLMOD finds not positive definite to working precision goes to SuperLU.
 
     Raises:
         SolverError: the factorisation failed or gave non-finite values (a singular matrix).
     """
     perm = order(matrix)
-    try:
-        if perm is None:
-            x = spla.splu(sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", **SPD_FACTOR).solve(rhs)
-        else:
-            x = np.empty_like(rhs)
-            permuted = sp.csc_matrix(matrix)[perm][:, perm].tocsc()
-            x[perm] = spla.splu(permuted, permc_spec="NATURAL", **SPD_FACTOR).solve(rhs[perm])
-    except RuntimeError as err:  # SuperLU: "Factor is exactly singular"
-        raise SolverError(f"the direct solve failed: {err}") from None
+    x = None
+    if factorisation() == "cholmod":
+        x = _cholmod_solve(matrix, rhs, perm)
+    if x is None:
+        x = _superlu_solve(matrix, rhs, perm)
     if not np.all(np.isfinite(x)):
         raise SolverError("the direct solve failed: its normal equations are singular")
     return x
+
+
+def factorisation() -> str:
+    """``"cholmod"`` when CVXOPT's CHOLMOD can be imported (the ``cholmod`` extra: GPL-licensed
+    SuiteSparse code, so not a required dependency), else ``"superlu"`` (scipy). Factorising the
+    scale run's 15k-unknown system: 0.43 s against SuperLU's 1.19 s (``benchmarks/bench_direct.py``)."""
+    try:
+        import cvxopt.cholmod  # noqa: F401
+    except ImportError:
+        return "superlu"
+    return "cholmod"
+
+
+def _cholmod_solve(matrix, rhs, perm) -> np.ndarray | None:
+    """CHOLMOD's ``L L^T`` of ``matrix``'s lower triangle (in ``perm``, else its own AMD order);
+    ``None`` where it finds the matrix not positive definite."""
+    from cvxopt import cholmod, spmatrix
+    from cvxopt import matrix as dense
+
+    lower = sp.tril(sp.csc_matrix(matrix), format="csc")
+    n = lower.shape[0]
+    cols = np.repeat(np.arange(n), np.diff(lower.indptr))
+    a = spmatrix(lower.data, lower.indices.astype(np.int64), cols, (n, n))
+    x = dense(np.asarray(rhs, dtype=np.float64))
+    try:
+        if perm is None:
+            factor = cholmod.symbolic(a, uplo="L")
+        else:
+            factor = cholmod.symbolic(a, p=dense(np.asarray(perm, dtype=np.int64)), uplo="L")
+        cholmod.numeric(a, factor)
+    except ArithmeticError:
+        return None
+    cholmod.solve(factor, x)
+    return np.asarray(x).ravel()
+
+
+def _superlu_solve(matrix, rhs, perm) -> np.ndarray:
+    try:
+        if perm is None:
+            return spla.splu(sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", **SPD_FACTOR).solve(rhs)
+        x = np.empty_like(rhs)
+        permuted = sp.csc_matrix(matrix)[perm][:, perm].tocsc()
+        x[perm] = spla.splu(permuted, permc_spec="NATURAL", **SPD_FACTOR).solve(rhs[perm])
+        return x
+    except RuntimeError as err:  # SuperLU: "Factor is exactly singular"
+        raise SolverError(f"the direct solve failed: {err}") from None
 
 
 def block_matrix(grams: list, diagonal=None) -> sp.csc_matrix:

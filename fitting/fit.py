@@ -25,7 +25,7 @@ import subdiv_jax as sj
 from subdiv_jax.errors import OptionError, VertexCountError
 from subdiv_jax.mesh import check_vertices
 
-from . import lifted, losses, solve
+from . import direct, lifted, losses, solve
 from .correspond import ClosestPoints
 from .report import measure
 from .targets import Target, from_points
@@ -69,9 +69,14 @@ class FitOptions:
             ``levels`` are used.
         tol: stop a level when an outer iteration lowers the energy by less than this fraction.
         max_time: wall-time budget of the fit in seconds (``None``: no limit).
-        candidates: ``None`` (default): every footpoint is the exact closest point (libigl's
-            AABB tree); an integer ``k``: the best of the ``k`` triangles with the nearest
-            centroids (each projection exact, the footpoint not always the closest).
+        search: how the iterations find closest points (:mod:`fitting.correspond`): ``"bvh"``
+            (default: fcpw's float32 tree picks the triangle, the footpoint is projected onto it
+            in float64; a distance can exceed the exact one by float32 rounding, about 1e-7 of
+            the scan's size) or ``"exact"`` (libigl's AABB tree, float64). The report's errors
+            are always exact.
+        candidates: ``None`` (default): ``search`` decides; an integer ``k``: the best of the
+            ``k`` triangles with the nearest centroids (each projection exact, the footpoint not
+            always the closest).
         inner_steps: optimistix steps per outer iteration.
         cg_max_steps: conjugate-gradient iterations per linear solve.
         boundary: the plan's boundary rule (``"edge_only"`` or ``"edge_and_corner"``).
@@ -94,6 +99,7 @@ class FitOptions:
     coarse_levels: tuple = ()
     tol: float = 1e-3
     max_time: float | None = None
+    search: str = "bvh"
     candidates: int | None = None
     inner_steps: int = 8
     cg_max_steps: int = 200
@@ -135,6 +141,8 @@ class FitOptions:
             raise OptionError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.solver not in solve.SOLVERS:
             raise OptionError(f"solver must be one of {solve.SOLVERS}, got {self.solver!r}")
+        if self.search not in ("bvh", "exact"):
+            raise OptionError(f"search must be 'bvh' or 'exact', got {self.search!r}")
         if self.boundary not in ("edge_only", "edge_and_corner"):
             raise OptionError(f"boundary must be 'edge_only' or 'edge_and_corner', got {self.boundary!r}")
         levels = tuple(self.coarse_levels)
@@ -311,6 +319,7 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
         stop=stops,
         history=history,
         method=options.method,
+        factorisation=direct.factorisation() if options.solver == "direct" or options.method == "lifted" else None,
         robust=robust,
         energy_history=[float(e) for e in energies],
         options=_jsonable(asdict(options)),

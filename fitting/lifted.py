@@ -101,6 +101,7 @@ class LiftedSettings:
     robust_scale: float | None
     max_iterations: int
     tol: float
+    search: str
     candidates: int | None
 
 
@@ -139,7 +140,7 @@ def solve_lifted(problem: LiftedProblem, x: np.ndarray, settings: LiftedSettings
     history = [] if history is None else history
     energies = [] if energies is None else energies
     x = np.asarray(x, dtype=np.float64)
-    c = solve.correspondences(problem.surface, x, settings.candidates)
+    c = solve.correspondences(problem.surface, x, settings.search, settings.candidates)
     energy = solve.measured_energy(c, settings.s2t_weight)
     energies.append(energy)
     face, uv = problem.footpoints(c) if footpoints is None else (np.asarray(f) for f in footpoints)
@@ -170,7 +171,7 @@ def solve_lifted(problem: LiftedProblem, x: np.ndarray, settings: LiftedSettings
             _record(history, progress, level, it, energy, c, lin["phi"], mu, trials, 0, reason, start)
             break
         x, face, uv = new_x, new_face, new_uv
-        c = solve.correspondences(problem.surface, x, settings.candidates)
+        c = solve.correspondences(problem.surface, x, settings.search, settings.candidates)
         face, uv, r, moved = _reassign(problem, x, face, uv, new_r, c)
         energy = solve.measured_energy(c, settings.s2t_weight)
         energies.append(energy)
@@ -188,7 +189,7 @@ def limit_energy(problem: LiftedProblem, x, s2t_weight: float, *, polish: int = 
     """``mean_i d(p_i, limit surface)^2 + s2t_weight * mean_k d(R_k, scan)^2`` of any cage ``x``
     (``R`` the written limit positions): footpoints from the closest points on the refined limit
     mesh, then ``polish`` Newton steps of each footpoint on the limit surface itself."""
-    c = solve.correspondences(problem.surface, x, None)
+    c = solve.correspondences(problem.surface, x, "exact", None)
     face, uv = problem.footpoints(c)
     r = _scan_residuals(problem, x, face, uv)
     for _ in range(polish):

@@ -91,6 +91,7 @@ class LoopSettings:
     robust_scale: float | None
     max_iterations: int
     tol: float
+    search: str
     candidates: int | None
 
 
@@ -197,19 +198,19 @@ class Problem:
         return self.s.multiply(self.s).T.tocsr()
 
 
-def correspondences(problem: Problem, x: np.ndarray, candidates: int | None):
-    """Footpoints of the scan on the refined surface of ``x`` (exact, or the best of
+def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: int | None):
+    """Footpoints of the scan on the refined surface of ``x`` (by ``search``, or the best of
     ``candidates`` triangles: :class:`fitting.FitOptions`), and nearest scan points of the
-    refined vertices. Returns a dict of host arrays."""
+    refined vertices (by ``search``). Returns a dict of host arrays."""
     refined = problem.s @ x  # on the host: the direct solve then compiles no program at all
     faces = problem.refined_faces
     # The two searches are independent and numpy and scipy release the GIL: on two idle cores
     # running them side by side saves a fifth of the time.
     scan_side = None
     if problem.scan_index is not None:
-        scan_side = pool().submit(problem.scan_index.query, refined)
+        scan_side = pool().submit(problem.scan_index.query, refined, search=search)
     index = ClosestPoints(refined, faces, k=candidates or 1)
-    fp = index.query(problem.points, exact=candidates is None)
+    fp = index.query(problem.points, search="candidates" if candidates else search)
     onto_scan = None if scan_side is None else scan_side.result()
     d = problem.points - fp.points
     dist = np.linalg.norm(d, axis=1)
@@ -401,7 +402,7 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
     exact = direct.DirectSolver(problem) if settings.solver == "direct" else None
     for it in range(loop.max_iterations):
         start = time.perf_counter()
-        c = correspondences(problem, x, loop.candidates)
+        c = correspondences(problem, x, loop.search, loop.candidates)
         if settings.solver == "direct":
             weights = row_weights(problem, x, c, loop)
             parts = weights.parts
@@ -425,7 +426,7 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
             reason = "time_limit"
             break
     if energies is not None and reason != "converged":
-        energies.append(measured_energy(correspondences(problem, x, loop.candidates), loop.s2t_weight))
+        energies.append(measured_energy(correspondences(problem, x, loop.search, loop.candidates), loop.s2t_weight))
     return x, reason
 
 

@@ -76,10 +76,41 @@ def test_closest_points_exact_against_brute_force():
     assert np.all(fp.bary >= -1e-12) and np.allclose(fp.bary.sum(1), 1)
     assert np.allclose(np.linalg.norm(p - fp.points, axis=1), fp.distance, atol=1e-12)
     # candidates: exact with every triangle a candidate, never nearer than exact with one
-    every = correspond.ClosestPoints(v, t, k=len(t)).query(p, exact=False)
+    every = correspond.ClosestPoints(v, t, k=len(t)).query(p, search="candidates")
     np.testing.assert_allclose(every.distance, fp.distance, atol=1e-12)
-    one = correspond.ClosestPoints(v, t, k=1).query(p, exact=False)
+    one = correspond.ClosestPoints(v, t, k=1).query(p, search="candidates")
     assert np.all(one.distance >= fp.distance - 1e-12) and np.any(one.distance > fp.distance + 1e-6)
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e4])
+def test_closest_points_bvh_within_float32_rounding(offset):
+    """``search="bvh"`` (fcpw's float32 tree finds the triangle, float64 projection onto it): a
+    true footpoint on its triangle, never nearer than the exact distance and farther by at most
+    float32 rounding of the mesh's size, also far from the origin (the tree is centred)."""
+    rng = np.random.default_rng(1)
+    m = trimesh.creation.icosphere(subdivisions=3)
+    v = np.asarray(m.vertices) * (1 + 0.2 * rng.random((len(m.vertices), 1))) + offset
+    t = np.asarray(m.faces)
+    p = rng.normal(size=(2000, 3)) * 0.9 + offset
+    index = correspond.ClosestPoints(v, t)
+    exact, bvh = index.query(p), index.query(p, search="bvh")
+    size = float(np.linalg.norm(np.ptp(v, axis=0)))
+    assert np.all(bvh.distance >= exact.distance - 1e-12 * size)
+    assert np.all(bvh.distance <= exact.distance + 1e-6 * size)
+    assert np.allclose(np.einsum("mi,mij->mj", bvh.bary, v[t[bvh.face]]), bvh.points, atol=1e-9 * size)
+    assert np.allclose(np.linalg.norm(p - bvh.points, axis=1), bvh.distance, atol=1e-9 * size)
+    assert np.all(bvh.bary >= -1e-12) and np.allclose(bvh.bary.sum(1), 1)
+
+
+def test_closest_points_bad_search_and_non_finite_points():
+    m = trimesh.creation.icosphere(subdivisions=1)
+    index = correspond.ClosestPoints(m.vertices, m.faces)
+    with pytest.raises(sj_errors.OptionError, match="search must be one of"):
+        index.query(np.zeros((1, 3)), search="octree")
+    with pytest.raises(fitting.FitError, match="non-finite"):
+        index.query(np.array([[0.0, np.nan, 0.0]]), search="bvh")
+    with pytest.raises(sj_errors.OptionError, match="search must be 'bvh' or 'exact'"):
+        fitting.FitOptions(search="octree")
 
 
 def test_projection_regions_and_degenerate_triangles():
@@ -360,9 +391,9 @@ def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
     problem = _direct_problem(truth)
     loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=0.5, s2t_point_weight=0.1, fairness=1e-3,
                               fairness_of="displacement", robust="cauchy", robust_scale=None, max_iterations=1,
-                              tol=0.0, candidates=None)
+                              tol=0.0, search="exact", candidates=None)
     x0 = _perturbed(0.08)
-    c = solve.correspondences(problem, x0, None)
+    c = solve.correspondences(problem, x0, "exact", None)
     x = direct.DirectSolver(problem).minimiser(c, solve.row_weights(problem, x0, c, loop))
     terms = solve.build_terms(problem, x0, c, loop)[0]
     energy = lambda y: sum(jnp.sum(r**2) for r in losses.residuals(y, terms))  # noqa: E731
@@ -371,15 +402,45 @@ def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
     assert float(energy(x)) < 0.05 * float(energy(x0))
 
 
+def test_cholmod_and_superlu_give_the_same_solution(truth, monkeypatch):
+    """Both factorisations of :func:`direct.spd_solve` (CHOLMOD where CVXOPT is installed, as
+    in the test extra; SuperLU otherwise) solve a fit's normal equations alike, in either
+    order; a matrix CHOLMOD finds indefinite goes to SuperLU, a singular one is a SolverError."""
+    assert direct.factorisation() == "cholmod"  # the test extra installs cvxopt
+    problem = _direct_problem(truth)
+    loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=1.0, s2t_point_weight=0.0, fairness=1e-4,
+                              fairness_of="displacement", robust="l2", robust_scale=None, max_iterations=1,
+                              tol=0.0, search="exact", candidates=None)
+    x0 = _perturbed(0.08)
+    c = solve.correspondences(problem, x0, "exact", None)
+    weights = solve.row_weights(problem, x0, c, loop)
+    by_cholmod = direct.DirectSolver(problem).minimiser(c, weights)
+    monkeypatch.setattr(direct, "factorisation", lambda: "superlu")
+    by_superlu = direct.DirectSolver(problem).minimiser(c, weights)
+    assert np.abs(by_cholmod - by_superlu).max() <= 1e-10 * np.abs(by_superlu).max()
+    monkeypatch.undo()
+    rng = np.random.default_rng(0)
+    a = sp.random(30, 30, density=0.3, random_state=1)
+    spd = sp.csc_matrix(a @ a.T + sp.identity(30))
+    rhs = rng.normal(size=30)
+    order = direct.FillOrder()
+    x = direct.spd_solve(spd, rhs, order)
+    np.testing.assert_allclose(spd @ x, rhs, atol=1e-10)
+    indefinite = sp.csc_matrix(sp.diags(np.r_[np.ones(29), -1.0]))  # CHOLMOD refuses, SuperLU solves
+    np.testing.assert_allclose(direct.spd_solve(indefinite, rhs, order), rhs * np.r_[np.ones(29), -1.0])
+    with pytest.raises(fitting.SolverError, match="direct solve failed"):
+        direct.spd_solve(sp.csc_matrix((30, 30)), rhs, order)
+
+
 def test_metis_order_solves_the_same_system(truth, monkeypatch):
     """The large systems' METIS order (:class:`direct.FillOrder`, forced on a small one here)
     gives the minimum-degree order's solution, and keeps the order it found for later matrices."""
     problem = _direct_problem(truth)
     loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=1.0, s2t_point_weight=0.0, fairness=1e-4,
                               fairness_of="displacement", robust="l2", robust_scale=None, max_iterations=1,
-                              tol=0.0, candidates=None)
+                              tol=0.0, search="exact", candidates=None)
     x0 = _perturbed(0.08)
-    c = solve.correspondences(problem, x0, None)
+    c = solve.correspondences(problem, x0, "exact", None)
     weights = solve.row_weights(problem, x0, c, loop)
     by_degree = direct.DirectSolver(problem)
     x = by_degree.minimiser(c, weights)
@@ -392,7 +453,7 @@ def test_metis_order_solves_the_same_system(truth, monkeypatch):
     # each vertex's three unknowns (c * N + v) side by side
     assert np.array_equal(perm.reshape(-1, 3) % len(x0), np.repeat(perm[::3] % len(x0), 3).reshape(-1, 3))
     assert np.abs(x - y).max() <= 1e-9 * np.abs(x).max()
-    by_metis.minimiser(solve.correspondences(problem, y, None), weights)
+    by_metis.minimiser(solve.correspondences(problem, y, "exact", None), weights)
     assert by_metis.order.perm is perm
     # an order is never applied to a system of another size: it is found anew
     small = sp.identity(3 * len(x0) - 3, format="csc")

@@ -199,7 +199,7 @@ def test_footpoints_started_on_the_wrong_faces_walk_back(scheme):
         problem = lifted.LiftedProblem(f, scheme, LEVELS, len(v), "edge_only", scan.points, scan.normals, scan.tree, None)
         settings = lifted.LiftedSettings(s2t_weight=0.0, s2t_point_weight=0.0, fairness=0.0,
                                          fairness_of="displacement", robust="l2", robust_scale=None,
-                                         max_iterations=40, tol=0.0, candidates=8)
+                                         max_iterations=40, tol=0.0, search="exact", candidates=8)
         start = v + 0.01 * np.random.default_rng(3).normal(size=v.shape)
         x, reason = lifted.solve_lifted(problem, start, settings, level=LEVELS, footpoints=(wrong_f, wrong_uv))
     assert reason in ("converged", "stalled", "max_iterations")
