@@ -56,6 +56,9 @@ class Faces:
 
     def as_array(self) -> np.ndarray:
         """``[F, k] int32`` for uniform faces, padded with ``-1`` for mixed polygons."""
+        k = self.uniform_arity()
+        if k is not None:  # the corners are already the rows
+            return self.corners.reshape(-1, k).astype(np.int32)
         sizes = self.sizes
         k = int(sizes.max())
         out = np.full((self.n_faces, k), -1, dtype=np.int32)
