@@ -153,7 +153,7 @@ def _repack(plan: Plan, sizes: list[int], rows: list[int], term_rows: dict, layo
         LevelMap(
             base=stencil(("base", level)),
             terms=tuple(
-                ParameterMap(stencil=stencil(("term", level, k)), name=term.name, rows=term.rows,
+                ParameterMap(stencil=stencil(("term", level, k)), name=term.name, rows=term.rows, basis=term.basis,
                              index=jnp.pad(term.index, (0, term_rows[(level, k)] - term.index.shape[0])))
                 for k, term in enumerate(plan.level_maps[level].terms)
             ),
@@ -169,7 +169,7 @@ def _repack(plan: Plan, sizes: list[int], rows: list[int], term_rows: dict, layo
             tangent_error=plan.limit_maps.tangent_error,
         )
     faces = tuple(_padded_faces(plan._host_faces(lv).as_array(), r) for lv, r in enumerate(rows))
-    host_levels = [(mats[("base", lv)], [HostTerm(t.name, mats[("term", lv, k)], t.index, t.rows)
+    host_levels = [(mats[("base", lv)], [HostTerm(t.name, mats[("term", lv, k)], t.index, t.rows, t.basis)
                                          for k, t in enumerate(terms)])
                    for lv, (_, terms) in enumerate(plan._host_levels())]
     limit = None if info.limit is None else limit_rules.padded_masks(info.limit, sizes[-1])

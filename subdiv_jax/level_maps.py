@@ -1,8 +1,10 @@
 """Level maps: one refinement step as device data, shared by surface and curve plans.
 
 A step is a sparse map ``y = base x`` plus, for a scheme's learnable parameters, terms
-``table[index] * (S x)`` added to some of its rows (:class:`LevelMap`, :class:`ParameterMap`;
-every map a :class:`~subdiv_jax.stencil.Stencil`, so the backward pass gathers too). A plan of
+``f(table)[index] * (S x)`` added to some of its rows (:class:`LevelMap`, :class:`ParameterMap`;
+every map a :class:`~subdiv_jax.stencil.Stencil`, so the backward pass gathers too), ``f`` one
+of the named :data:`BASES` (``"x"``, the parameter itself, unless a scheme's weights are not
+affine in it). A plan of
 ``k`` levels applies its level maps in turn (:func:`refine`), or one factorised stencil. On the
 host a level is its matrices (:class:`HostTerm`); :func:`host_maps` gives them with given
 parameter values, :func:`host_levels_of` reads them back from the device tables.
@@ -25,18 +27,38 @@ from jaxtyping import Array, Int
 
 from .stencil import Stencil, on_device
 
+#: The functions ``f`` of a parameter a term may scale its rows by, by name (plain data in plans
+#: and plan files). A map ``sum_k f_k(x) S_k`` in these is exact, with exact derivatives, in ``x``.
+BASES: dict[str, Callable] = {
+    "x": lambda x: x,
+    "x^2": lambda x: x * x,
+    "x^2/(1+4x)": lambda x: x * x / (1 + 4 * x),
+}
+
+
+def basis_error(basis: str) -> str | None:
+    """Why ``basis`` is not a name of :data:`BASES`, or ``None``."""
+    return None if basis in BASES else f"unknown parameter basis {basis!r} (one of {sorted(BASES)})"
+
 
 class ParameterMap(eqx.Module):
-    """``table[index] * (stencil x)`` (``table[0]`` on every row where ``index`` is ``None``),
-    added to the rows ``start, start + step, ...`` of a level, ``rows = (start, step)`` (default:
-    the first ``stencil.n_out`` rows)."""
+    """``f(table)[index] * (stencil x)`` (``f(table)[0]`` on every row where ``index`` is
+    ``None``), added to the rows ``start, start + step, ...`` of a level, ``rows = (start, step)``
+    (default: the first ``stencil.n_out`` rows); ``f = BASES[basis]`` (default the table itself)."""
 
     stencil: Stencil
     index: Int[Array, " rows"] | None
     name: str = eqx.field(static=True)
     rows: tuple[int, int] = eqx.field(static=True, default=(0, 1))
+    basis: str = eqx.field(static=True, default="x")
+
+    def __check_init__(self):
+        if basis_error(self.basis):
+            raise ValueError(basis_error(self.basis))
 
     def __call__(self, x: Array, table: Array) -> Array:
+        if self.basis != "x":  # in the working dtype (the identity leaves the table as it was)
+            table = BASES[self.basis](table.astype(x.dtype))
         if self.index is None:
             return table[0].astype(x.dtype) * self.stencil(x)
         scale = table[self.index].astype(x.dtype)
@@ -62,12 +84,13 @@ class LevelMap(eqx.Module):
 
 class HostTerm(NamedTuple):
     """A :class:`ParameterMap` on the host: its parameter's name, matrix ``[rows, n_in]``, index
-    ``[rows]`` (or ``None``: the table's one entry) and ``(start, step)`` rows."""
+    ``[rows]`` (or ``None``: the table's one entry), ``(start, step)`` rows and basis name."""
 
     name: str
     matrix: sp.csr_matrix
     index: np.ndarray | None
     rows: tuple[int, int] = (0, 1)
+    basis: str = "x"
 
 
 #: The host form of a plan's levels: ``[(base csr [n_out, n_in], [HostTerm, ...]), ...]``.
@@ -108,7 +131,7 @@ def packed_level(base: sp.csr_matrix, terms: list[HostTerm], dtype, executor=Non
         base=made[0](),
         terms=tuple(
             ParameterMap(stencil=st(), index=None if t.index is None else on_device(t.index, np.int32),
-                         name=t.name, rows=t.rows)
+                         name=t.name, rows=t.rows, basis=t.basis)
             for st, t in zip(made[1:], terms)
         ),
     )
@@ -141,7 +164,7 @@ def host_maps(host_levels: HostLevels, values: dict[str, np.ndarray]) -> list[sp
     mats = []
     for base, terms in host_levels:
         for term in terms:
-            table = values[term.name]
+            table = BASES[term.basis](values[term.name])
             scaled = table[0] * term.matrix if term.index is None else sp.diags(table[term.index]) @ term.matrix
             base = base + _placed(scaled, term.rows, base.shape[0])
         mats.append(base.tocsr())
@@ -163,6 +186,6 @@ def host_levels_of(level_maps: tuple[LevelMap, ...], composed: Stencil | None) -
         return [(t.T.tocsr(), []) for t in reversed(transposes)]
     return [
         (m.base.to_scipy(), [HostTerm(t.name, t.stencil.to_scipy(), None if t.index is None else np.asarray(t.index),
-                                      t.rows) for t in m.terms])
+                                      t.rows, t.basis) for t in m.terms])
         for m in level_maps
     ]

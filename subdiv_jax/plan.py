@@ -469,7 +469,8 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
         terms = []
         for term in step.terms:
             n = int(term.index.shape[0])
-            terms.append(HostTerm(term.name, csr(term.rows, term.cols, term.weights, (n, topo.n_vertices)), term.index))
+            terms.append(HostTerm(term.name, csr(term.rows, term.cols, term.weights, (n, topo.n_vertices)), term.index,
+                                  basis=term.basis))
         if tags is not None:
             found, base = crease_rules.sharpness_terms(
                 lambda nudged: rules.refine(topo, nudged, level), topo, sharp, tags,

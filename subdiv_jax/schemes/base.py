@@ -24,11 +24,13 @@ from ..topology import Topology, build_topology
 
 @dataclass(frozen=True)
 class ParameterTerm:
-    """``out[:n] += table[index] * (M x)`` for a learnable ``table`` called ``name``.
+    """``out[:n] += f(table)[index] * (M x)`` for a learnable ``table`` called ``name``.
 
-    ``rows, cols, weights`` are the COO of ``M`` (``[n, n_parent]``); ``index`` is ``[n]``.
-    Weights that are affine in a parameter split into a constant part (in the level map) and
-    such a term, so the map stays linear in the cage and differentiable in the parameter.
+    ``rows, cols, weights`` are the COO of ``M`` (``[n, n_parent]``); ``index`` is ``[n]``;
+    ``f`` is the function named ``basis`` in :data:`subdiv_jax.level_maps.BASES` (default
+    ``"x"``: the table itself). Weights that are affine in a parameter split into a constant part
+    (in the level map) and such a term, so the map stays linear in the cage and differentiable in
+    the parameter; weights that are not split into one term per basis function.
     """
 
     name: str
@@ -36,6 +38,7 @@ class ParameterTerm:
     cols: np.ndarray
     weights: np.ndarray
     index: np.ndarray
+    basis: str = "x"
 
 
 @dataclass(frozen=True)

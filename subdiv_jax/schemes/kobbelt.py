@@ -72,7 +72,7 @@ from .. import creases
 from ..errors import OptionError
 from ..mesh import Faces
 from ..topology import Topology
-from .base import LevelRules, Scheme
+from .base import LevelRules, ParameterTerm, Scheme
 from .sqrt3 import child_edge_ids, sharp_features, sharp_neighbours
 
 ARITY = (4,)
@@ -105,43 +105,60 @@ def child_faces(topo: Topology) -> Faces:
 
 
 class Kobbelt(Scheme):
-    """Kobbelt's interpolatory quad scheme. Option: ``tension`` ``w`` of the 4-point rule
-    ``(1/2 + w)(p1 + p2) - w (p0 + p3)`` (default ``1/16``; ``0`` gives the bilinear split)."""
+    """Kobbelt's interpolatory quad scheme. Options: ``tension`` ``w`` of the 4-point rule
+    ``(1/2 + w)(p1 + p2) - w (p0 + p3)`` (default ``1/16``; ``0`` gives the bilinear split) and
+    ``learnable_tension`` (make ``w`` a differentiable parameter ``tension``, a table of one entry;
+    the map is exact in it for ``w > -1/4``, see :func:`tension_maps`)."""
 
     NAME = "kobbelt"
     ARITY = ARITY
-    OPTIONS = ("tension",)
+    OPTIONS = ("tension", "learnable_tension")
+    LEARNABLE = ("tension",)
     INTERPOLATING = (
         "Kobbelt's interpolatory quad scheme has no closed-form tangent masks here (they are left "
         "eigenvectors of its 2-ring subdivision matrix); refine and use face normals instead"
     )
 
-    def __init__(self, *, tension: float = 1 / 16):
+    def __init__(self, *, tension: float = 1 / 16, learnable_tension: bool = False):
         try:
             w = float(tension)
         except (TypeError, ValueError):
             raise OptionError(f"tension must be a number, got {tension!r}") from None
         if not np.isfinite(w) or w < 0:
             raise OptionError(f"tension must be finite and >= 0, got {tension!r}")
+        if not isinstance(learnable_tension, (bool, np.bool_)):
+            raise OptionError(f"learnable_tension must be True or False, got {learnable_tension!r}")
         self.tension = w
+        self.learnable_tension = bool(learnable_tension)
 
+    def parameters(self, topo: Topology) -> dict[str, np.ndarray]:
+        return {"tension": np.array([self.tension])} if self.learnable_tension else {}
 
     def refine(self, topo: Topology, sharp: creases.Sharpness, level: int) -> LevelRules:
-        """Stencils of one level: old vertices kept, edge points, face points."""
+        """Stencils of one level: old vertices kept, edge points, face points (with a learnable
+        tension: the parts of :func:`tension_maps`, the constant one in the level map)."""
         n_v, n_e, n_f = topo.n_vertices, topo.n_edges, topo.n_faces
         t = self.tension
         sharp_edge, corner, crease, n_sharp = sharp_features(topo, sharp, self.NAME)
         corner = corner | ((topo.vertex_n_faces == 1) & (n_sharp == 2))
         crease = crease & ~corner
-        beyond = _points_beyond(topo, sharp_edge, corner, crease, n_sharp, t)
-
-        # Edge points [E, V]: (1/2 + t)(p1 + p2) - t (p0 + p3), p0 and p3 the points beyond.
-        edge_of_pair = np.repeat(np.arange(n_e), 2)
-        ends = sp.csr_matrix((np.full(2 * n_e, 0.5 + t), (edge_of_pair, topo.edges.reshape(-1))), shape=(n_e, n_v))
-        pair_sum = sp.csr_matrix((np.ones(2 * n_e), (edge_of_pair, np.arange(2 * n_e))), shape=(n_e, 2 * n_e))
-        edge_rows = (ends - t * (pair_sum @ beyond)).tocsr()
-        face_rows = (_face_points_from_edge_points(topo, sharp_edge, t) @ edge_rows).tocoo()
-        edge_rows = edge_rows.tocoo()
+        features = (sharp_edge, corner, crease, n_sharp)
+        terms = ()
+        if self.learnable_tension:
+            parts = tension_maps(topo, *features)
+            edge_rows, face_rows = (m.tocoo() for m in parts.pop("1"))
+            terms = tuple(
+                ParameterTerm(name="tension", rows=m.row, cols=m.col, weights=m.data,
+                              index=np.zeros(n_v + n_e + n_f, dtype=np.int64), basis=basis)
+                for basis, m in ((basis, sp.vstack([sp.csr_matrix((n_v, n_v)), *pair]).tocoo())
+                                 for basis, pair in parts.items())
+            )
+        else:
+            beyond = _coo(_points_beyond(topo, *features, diagonal_weight(t))[:3], (2 * n_e, n_v))
+            # Edge points [E, V]: (1/2 + t)(p1 + p2) - t (p0 + p3), p0 and p3 the points beyond.
+            edge_rows = (_ends(topo, 0.5 + t) - t * (_pair_sum(topo) @ beyond)).tocsr()
+            face_rows = (_faces_from_edges(topo, sharp_edge, t) @ edge_rows).tocoo()
+            edge_rows = edge_rows.tocoo()
 
         cut = np.nonzero(sharp_edge)[0]
         halves = np.concatenate(
@@ -154,11 +171,60 @@ class Kobbelt(Scheme):
             weights=np.concatenate([np.ones(n_v), edge_rows.data, face_rows.data]),
             child_vertex_sharpness=np.concatenate([sharp.vertex, np.zeros(n_e + n_f)]),
             child_edge_sharpness=lambda child: child_edge_ids(child, halves),
+            terms=terms,
         )
 
 
-def _points_beyond(topo, sharp_edge, corner, crease, n_sharp, tension) -> sp.csr_matrix:
-    """``[2 E, V]``: row ``2 e + j`` is the point beyond ``edges[e, j]``, away from the other end.
+def tension_maps(topo: Topology, sharp_edge, corner, crease, n_sharp) -> dict[str, tuple[sp.csr_matrix, sp.csr_matrix]]:
+    """The edge-point ``[E, V]`` and face-point ``[F, V]`` maps as ``sum_k f_k(w) M_k``, exact for
+    every tension ``w > -1/4``: ``{basis name: (edge part, face part)}``, the bases those of
+    :data:`subdiv_jax.level_maps.BASES` (``"1"``: the constant part).
+
+    The virtual vertices are affine in ``lam``, so the points beyond are ``B0 + lam B1`` and the
+    edge points ``E0 + w E1 + w lam E2`` (``E0 = (p1 + p2) / 2``, ``E1 = p1 + p2 - S B0``,
+    ``E2 = -S B1``, ``S`` the sum over an edge's two ends). The face points are ``F(w) E(w)`` with
+    ``F`` affine in ``w``, ``F0 + w F1``; with ``w^2 lam = w^2 - w lam / 4`` and
+    ``w lam = 4 w^2 / (1 + 4 w)`` they are::
+
+        F0 E0 + w (F0 E1 + F1 E0) + w^2 F1 (E1 + E2) + w^2 / (1 + 4 w) (4 F0 E2 - F1 E2).
+    """
+    n_e, n_v = topo.n_edges, topo.n_vertices
+    rows, cols, weights, diagonal = _points_beyond(topo, sharp_edge, corner, crease, n_sharp, 1.0)
+    b0, b1 = (_coo((rows[m], cols[m], weights[m]), (2 * n_e, n_v)) for m in (~diagonal, diagonal))
+    s, ends = _pair_sum(topo), _ends(topo, 1.0)
+    e0, e1, e2 = 0.5 * ends, (ends - s @ b0).tocsr(), (-(s @ b1)).tocsr()
+    f0, f1 = (_coo(entries, (topo.n_faces, n_e)) for entries in _face_entries(topo, sharp_edge))
+    f1e2 = f1 @ e2
+    return {
+        "1": (e0, (f0 @ e0).tocsr()),
+        "x": (e1, (f0 @ e1 + f1 @ e0).tocsr()),
+        "x^2": (sp.csr_matrix((n_e, n_v)), (f1 @ e1 + f1e2).tocsr()),
+        "x^2/(1+4x)": ((4.0 * e2).tocsr(), (4.0 * (f0 @ e2) - f1e2).tocsr()),
+    }
+
+
+def _coo(entries, shape) -> sp.csr_matrix:
+    """COO ``(rows, cols, weights)`` as CSR (duplicates summed)."""
+    rows, cols, weights = entries
+    return sp.csr_matrix((weights, (rows, cols)), shape=shape)
+
+
+def _ends(topo: Topology, weight: float) -> sp.csr_matrix:
+    """``[E, V]``: ``weight`` on both ends of every edge."""
+    edge_of_pair = np.repeat(np.arange(topo.n_edges), 2)
+    return _coo((edge_of_pair, topo.edges.reshape(-1), np.full(2 * topo.n_edges, weight)), (topo.n_edges, topo.n_vertices))
+
+
+def _pair_sum(topo: Topology) -> sp.csr_matrix:
+    """``[E, 2 E]``: the sum of an edge's two rows of the points beyond."""
+    n_e = topo.n_edges
+    return _coo((np.repeat(np.arange(n_e), 2), np.arange(2 * n_e), np.ones(2 * n_e)), (n_e, 2 * n_e))
+
+
+def _points_beyond(topo, sharp_edge, corner, crease, n_sharp, lam):
+    """COO ``(rows, cols, weights, diagonal)`` of ``[2 E, V]``: row ``2 e + j`` is the point
+    beyond ``edges[e, j]``, away from the other end; ``diagonal`` marks the entries of a virtual
+    vertex's diagonals, the ones proportional to ``lam`` (the others do not depend on it).
 
     Along a sharp curve: the curve's next vertex, or the linear ghost ``2 p - q`` where the curve
     ends. Across an interior vertex: its opposite neighbour (valence 4) or the virtual vertex.
@@ -187,42 +253,46 @@ def _points_beyond(topo, sharp_edge, corner, crease, n_sharp, tension) -> sp.csr
         topo.he_dst[_rotate(topo, _rotate(topo, out_he[opposite]))],  # two steps round p
     ]
     weights = [np.full(k, 2.0), np.full(k, -1.0), np.ones(int(along.sum())), np.ones(int(opposite.sum()))]
+    diagonal = [np.zeros(len(r), bool) for r in rows]
     if virtual.any():
-        local, col, weight = _virtual_vertices(topo, out_he[virtual], tension)
+        local, col, weight, on_diagonal = _virtual_vertices(topo, out_he[virtual], lam)
         rows.append(pair[virtual][local])
         cols.append(col)
         weights.append(weight)
-    return sp.csr_matrix(
-        (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * n_e, topo.n_vertices)
-    )
+        diagonal.append(on_diagonal)
+    return tuple(np.concatenate(x) for x in (rows, cols, weights, diagonal))
 
 
-def _face_points_from_edge_points(topo, sharp_edge, tension) -> sp.csr_matrix:
-    """``[F, E]``: each face point as the 4-point rule over edge points, averaged over the quad's
-    two directions. The edge point beyond a half-edge ``h`` is that of the opposite edge in the
-    face across ``h``, or the linear ghost ``2 E(h) - E(opposite of h)`` across a sharp edge."""
+def _face_entries(topo, sharp_edge):
+    """``[F, E]`` as two COO triplets ``(rows, cols, weights)``, the constant part and the
+    coefficient of ``w``: each face point as the 4-point rule over edge points, averaged over the
+    quad's two directions. The edge point beyond a half-edge ``h`` is that of the opposite edge
+    in the face across ``h``, or the linear ghost ``2 E(h) - E(opposite of h)`` across a sharp
+    edge."""
     n_f = topo.n_faces
-    t = tension
     he = np.arange(len(topo.he_src)).reshape(-1, 4)
     face = np.arange(n_f)
-    rows, cols, weights = [], [], []
+    rows, cols, const, coef = [], [], [], []
     for i in range(4):
         h, g = he[:, i], he[:, (i + 2) % 4]  # a half-edge and the opposite one in its face
         e_h, e_g = topo.he_edge[h], topo.he_edge[g]
         cut = sharp_edge[e_h]
         far = topo.he_edge[topo.he_next[topo.he_next[topo.he_twin[h[~cut]]]]]
-        # Half of (1/2 + t) E(h) - t beyond(h), the other half coming from the other direction.
+        n_cut = int(cut.sum())
+        # Half of (1/2 + w) E(h) - w beyond(h), the other half coming from the other direction.
         rows += [face, face[~cut], face[cut], face[cut]]
         cols += [e_h, far, e_h[cut], e_g[cut]]
-        weights += [
-            np.full(n_f, (0.5 + t) / 2),
-            np.full(int((~cut).sum()), -t / 2),
-            np.full(int(cut.sum()), -t),  # -t/2 (2 E(h) - E(g))
-            np.full(int(cut.sum()), t / 2),
-        ]
-    return sp.csr_matrix(
-        (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(n_f, topo.n_edges)
-    )
+        const += [np.full(n_f, 0.25), np.zeros(n_f - n_cut), np.zeros(n_cut), np.zeros(n_cut)]
+        coef += [np.full(n_f, 0.5), np.full(n_f - n_cut, -0.5), np.full(n_cut, -1.0), np.full(n_cut, 0.5)]
+        # -w/2 (2 E(h) - E(g)) across a cut
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    return (rows, cols, np.concatenate(const)), (rows, cols, np.concatenate(coef))
+
+
+def _faces_from_edges(topo, sharp_edge, tension) -> sp.csr_matrix:
+    """``[F, E]``: the face points from the edge points at tension ``w`` (:func:`_face_entries`)."""
+    (rows, cols, const), (_, _, coef) = _face_entries(topo, sharp_edge)
+    return _coo((rows, cols, const + tension * coef), (topo.n_faces, topo.n_edges))
 
 
 def _rotate(topo: Topology, h: np.ndarray) -> np.ndarray:
@@ -230,10 +300,10 @@ def _rotate(topo: Topology, h: np.ndarray) -> np.ndarray:
     return topo.he_twin[topo.he_prev[h]]
 
 
-def _virtual_vertices(topo: Topology, h: np.ndarray, tension: float):
-    """COO ``(local pair, column, weight)`` of the virtual vertices beyond ``src(h)`` across from
-    ``dst(h)`` (interior vertices; ring position 0 is ``h`` itself)."""
-    lam = diagonal_weight(tension)
+def _virtual_vertices(topo: Topology, h: np.ndarray, lam: float):
+    """COO ``(local pair, column, weight, diagonal)`` of the virtual vertices beyond ``src(h)``
+    across from ``dst(h)`` (interior vertices; ring position 0 is ``h`` itself), with diagonal
+    weight ``lam``; ``diagonal`` marks the entries on the ``c_i`` (those proportional to ``lam``)."""
     p = topo.he_src[h]
     n = topo.valence[p]
     # Walk round each vertex: ring[:, i] = the i-th outgoing half-edge, a_i its end, c_i the
@@ -253,12 +323,14 @@ def _virtual_vertices(topo: Topology, h: np.ndarray, tension: float):
     pairs = [np.broadcast_to(local[:, None], ring.shape)[inside]] * 2
     cols = [a[inside], c[inside]]
     weights = [(4.0 / nn)[inside], (-4.0 * lam / nn)[inside]]
+    diagonal = [np.zeros(int(inside.sum()), bool), np.ones(int(inside.sum()), bool)]
     # The edge's own neighbours: -1 on a_{n-1}, a_0, a_1; lam on c_{n-2}, c_{n-1}, c_0, c_1.
     for d, x, wt in [(-1, a, -1.0), (0, a, -1.0), (1, a, -1.0), (-2, c, lam), (-1, c, lam), (0, c, lam), (1, c, lam)]:
         pairs.append(local)
         cols.append(x[local, d % n])
         weights.append(np.full(len(h), wt))
-    return np.concatenate(pairs), np.concatenate(cols), np.concatenate(weights)
+        diagonal.append(np.full(len(h), x is c))
+    return tuple(np.concatenate(v) for v in (pairs, cols, weights, diagonal))
 
 
 SCHEMES = (Kobbelt,)
