@@ -62,7 +62,8 @@ def load_plan(file) -> Plan:
     """Read a plan written by :func:`save_plan`.
 
     Raises:
-        MeshFileError: the file is missing, not a plan file, or of another format version.
+        MeshFileError: the file is missing, not a plan file, of another format version, or with
+            a field this version does not know.
     """
     try:
         members = _members(file)
@@ -74,7 +75,10 @@ def load_plan(file) -> Plan:
         raise MeshFileError(f"{file}: plan file format {structure.get('format')!r}, this version reads {FORMAT}")
     # waited for: the copies read views of the memory-mapped file, which closes when they go
     device = dict(zip(arrays, jax.block_until_ready(jax.device_put(list(arrays.values())))))
-    return _decode(structure["plan"], device, _decode_info(structure["info"]))
+    try:
+        return _decode(structure["plan"], device, _decode_info(structure["info"]))
+    except ValueError as e:  # a field this version does not know (a parameter term's basis)
+        raise MeshFileError(f"{file}: not a plan this version reads ({e})") from None
 
 
 def _members(file) -> dict[str, np.ndarray]:

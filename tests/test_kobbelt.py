@@ -354,3 +354,136 @@ def test_errors():
         sj.plan(f, "kobbelt", 1, creases=[[5, 6]], crease_sharpness=[0.5])
     with pytest.raises(sj.errors.OptionError, match="kobbelt"):
         sj.plan(f, "kobbelt", 1, beta="loop")
+
+
+# ---------------------------------------------------------------- learnable tension
+
+
+def _learn_meshes():
+    """Extraordinary vertices (closed and open), boundaries with a tagged corner, and a sharp
+    crease through a valence-5 vertex ending inside the net (a dart end)."""
+    disk = Disk(5)
+    chain = [disk.index[disk.key(s, i, 0)] for s, i in ((0, 2), (0, 1), (0, 0), (2, 1))]
+    return {
+        "cube": (*quad_cube(), {}),
+        "disk3": (*ZOO["disk3"], {}),
+        "open_grid_corner": (*ZOO["grid"], {"corners": [7]}),
+        "creased_disk5": (disk.vertices, disk.faces, {"creases": list(zip(chain[:-1], chain[1:]))}),
+    }
+
+
+LEARN = _learn_meshes()
+
+
+@pytest.mark.parametrize("levels", [1, 2, 3])
+@pytest.mark.parametrize("name", sorted(LEARN))
+def test_learnable_tension_is_the_fixed_tension_plan(name, levels):
+    """The exact split of each level into ``f_k(w) M_k`` gives the fixed-tension plan at every
+    ``w`` (far outside the build value too); the map is really not affine in ``w``."""
+    v, f, options = LEARN[name]
+    p = sj.plan(f, "kobbelt", levels, learnable_tension=True, **options)
+    assert p.params["tension"].shape == (1,) and float(p.params["tension"][0]) == W
+    np.testing.assert_allclose(np.asarray(p(v)), np.asarray(sj.plan(f, "kobbelt", levels, **options)(v)), atol=1e-13)
+    for w in (W, 0.0, 0.1, 0.03, 2.0):
+        fixed = sj.plan(f, "kobbelt", levels, tension=w, **options)
+        ref = np.asarray(fixed(v))
+        np.testing.assert_allclose(np.asarray(p(v, tension=jnp.array([w]))), ref, atol=1e-12 * (1 + np.abs(ref).max()))
+        np.testing.assert_allclose(p.matrix(tension=[w]).toarray(), fixed.matrix().toarray(), atol=1e-12)
+    m0, m1, m = (p.matrix(tension=[w]) for w in (0.0, 1.0, 0.1))
+    assert abs(m - m0 - 0.1 * (m1 - m0)).max() > 1e-3
+
+
+def test_learnable_tension_terms():
+    """One term per basis function of ``w``, on the child rows only; the split is symbolic (at
+    ``w = 0`` the map is the bilinear split, held by the level map alone)."""
+    v, f, _ = LEARN["disk3"]
+    p = sj.plan(f, "kobbelt", 1, learnable_tension=True)
+    (level,) = p.level_maps
+    assert [(t.name, t.basis) for t in level.terms] == [("tension", b) for b in ("x", "x^2", "x^2/(1+4x)")]
+    assert (p.matrix(tension=[0.0]) != sj.plan(f, "kobbelt", 1, tension=0.0).matrix()).nnz == 0
+    for t in level.terms:
+        assert t.stencil.to_scipy()[: len(v)].nnz == 0  # old vertices are kept
+
+
+def test_learnable_tension_float32(x64_off):
+    v, f, options = LEARN["creased_disk5"]
+    v = v.astype(np.float32)
+    p = sj.plan(f, "kobbelt", 2, learnable_tension=True, **options)
+    assert p.params["tension"].dtype == jnp.float32
+    for w in (W, 0.1):
+        ref = np.asarray(sj.plan(f, "kobbelt", 2, tension=w, **options)(v))
+        got = np.asarray(p(v, tension=jnp.array([w], jnp.float32)))
+        np.testing.assert_allclose(got, ref, atol=2e-6 * (1 + np.abs(ref).max()))
+
+
+@pytest.mark.parametrize("name", ["cube", "creased_disk5"])
+def test_gradient_with_respect_to_tension_matches_central_differences(name):
+    v, f, options = LEARN[name]
+    p = sj.plan(f, "kobbelt", 2, learnable_tension=True, **options)
+    target = np.random.default_rng(4).standard_normal((p.n_out, 3))
+
+    def loss(t):
+        return jnp.sum(jnp.sin(p(jnp.asarray(v), tension=t)) * target)
+
+    for w in (W, 0.1, 0.0):
+        h = 1e-5
+        fd = (float(loss(jnp.array([w + h]))) - float(loss(jnp.array([w - h])))) / (2 * h)
+        g = float(jax.grad(loss)(jnp.array([w]))[0])
+        assert abs(fd) > 1e-2
+        assert g == pytest.approx(fd, rel=1e-7, abs=1e-9)
+    check_grads(loss, (jnp.array([0.07]),), order=2, modes=["rev"])
+
+
+def test_learnable_tension_through_files_pickles_and_stacks(tmp_path):
+    import pickle
+
+    v, f, options = LEARN["creased_disk5"]
+    p = sj.plan(f, "kobbelt", 2, learnable_tension=True, **options)
+    sj.save_plan(tmp_path / "k.npz", p)
+    with np.load(tmp_path / "k.npz", allow_pickle=False) as data:
+        assert '"x^2/(1+4x)"' in str(data["structure"])  # the basis is plain data
+    t = jnp.array([0.1])
+    for q in (sj.load_plan(tmp_path / "k.npz"), pickle.loads(pickle.dumps(p))):
+        assert jax.tree_util.tree_structure(q) == jax.tree_util.tree_structure(p)
+        np.testing.assert_array_equal(np.asarray(q(v, tension=t)), np.asarray(p(v, tension=t)))
+        assert (q.matrix(tension=[0.1]) != p.matrix(tension=[0.1])).nnz == 0
+    cv, cf = quad_cube()
+    plans = [p, sj.plan(cf, "kobbelt", 2, learnable_tension=True)]
+    stack = sj.stack_plans(plans)
+    cages = np.zeros((2, stack.n_in, 3))
+    cages[0, : len(v)], cages[1, : len(cv)] = v, cv
+    tensions = jnp.array([[0.1], [0.02]])
+    out = np.asarray(stack(cages, tension=tensions))
+    target = np.random.default_rng(5).standard_normal(out.shape)
+    grad = np.asarray(jax.grad(lambda t: jnp.sum(jnp.sin(stack(cages, tension=t)) * target))(tensions))
+    for i, (q, c) in enumerate(zip(plans, (v, cv))):
+        np.testing.assert_allclose(out[i, : q.n_out], np.asarray(q(c, tension=tensions[i])), atol=1e-13)
+        assert not out[i, q.n_out:].any()
+        g = jax.grad(lambda t: jnp.sum(jnp.sin(q(c, tension=t)) * target[i, : q.n_out]))(tensions[i])
+        assert abs(float(g[0])) > 1e-2
+        np.testing.assert_allclose(grad[i], np.asarray(g), rtol=1e-10)
+
+
+def test_learnable_tension_errors(tmp_path):
+    _, f = quad_grid(4)
+    with pytest.raises(sj.errors.OptionError, match="learnable_tension must be True or False, got 'yes'"):
+        sj.plan(f, "kobbelt", 1, learnable_tension="yes")
+    with pytest.raises(sj.errors.OptionError, match=r"\['tension'\] need evaluation='levels'"):
+        sj.plan(f, "kobbelt", 1, learnable_tension=True, evaluation="factorised")
+    p = sj.plan(f, "kobbelt", 1, learnable_tension=True)
+    with pytest.raises(sj.errors.OptionError, match=r"tension must have shape \(1,\)"):
+        p(np.zeros((16, 3)), tension=jnp.array([0.1, 0.2]))
+    with pytest.raises(sj.errors.OptionError, match="build the plan with learnable_tension=True"):
+        sj.plan(f, "kobbelt", 1)(np.zeros((16, 3)), tension=jnp.array([0.1]))
+    # a plan file naming a basis this version does not know
+    from subdiv_jax.level_maps import ParameterMap
+
+    with pytest.raises(ValueError, match=r"unknown parameter basis 'x\^3'"):
+        ParameterMap(stencil=p.level_maps[0].terms[0].stencil, index=None, name="tension", basis="x^3")
+    sj.save_plan(tmp_path / "k.npz", p)
+    with np.load(tmp_path / "k.npz") as data:
+        members = {k: data[k] for k in data.files}
+    members["structure"] = np.asarray(str(members["structure"]).replace('"x^2"', '"x^3"'))
+    np.savez(tmp_path / "future.npz", **members)
+    with pytest.raises(sj.errors.MeshFileError, match=r"not a plan this version reads \(unknown parameter basis 'x\^3'"):
+        sj.load_plan(tmp_path / "future.npz")

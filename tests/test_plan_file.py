@@ -25,6 +25,7 @@ CASES = [
     ("catmull_clark", CUBE_F, CUBE_V, {"creases": [[0, 1], [1, 3]], "crease_sharpness": [1.5, 10.0]}),
     ("catmull_clark", CUBE_F, CUBE_V, {"creases": [[0, 1]], "crease_sharpness": [0.5], "learnable_sharpness": True}),
     ("butterfly", F, V, {"learnable_tension": True}),
+    ("kobbelt", CUBE_F, CUBE_V, {"learnable_tension": True}),
     ("doo_sabin", CUBE_F, CUBE_V, {}),
     ("sqrt3", F, V, {}),
 ]

@@ -57,6 +57,14 @@ net is cut along it), so a chain of sharp edges becomes a 4-point curve, ending 
 with a linear ghost, at a vertex with a single sharp edge, whose other edges keep the interior
 rules). Semi-sharp (finite) sharpness is not supported (:class:`~subdiv_jax.errors.OptionError`).
 
+Options: ``tension`` (``w``, default ``1/16``) and ``learnable_tension`` (``parameters()`` gives
+``{"tension": [w]}``; ``plan(cage, tension=...)`` is differentiable in ``w``). The weights are not
+affine in ``w`` (``lam`` is rational in it, and face points apply the 4-point rule to edge points):
+each level is split exactly into ``M0 + w M1 + w^2 M2 + w^2 / (1 + 4 w) M3``
+(:func:`tension_maps`), the last three parameter terms with those basis functions, so the map is
+exact, with exact derivatives, for every ``w > -1/4`` (the pole of ``lam``), and needs
+``evaluation="levels"``.
+
 Vertices: the ``V`` old vertices in their order, then one per edge (``V + e``, the topology's edge
 order), then one per face (``V + E + f``). Faces: quad ``f = (v_0, v_1, v_2, v_3)`` (half-edge
 ``i`` runs ``v_i -> v_{i+1}`` along edge ``e_i``) becomes ``(v_i, V + e_i, V + E + f, V +
