@@ -4,10 +4,10 @@ A step is a sparse map ``y = base x`` plus, for a scheme's learnable parameters,
 ``f(table)[index] * (S x)`` added to some of its rows (:class:`LevelMap`, :class:`ParameterMap`;
 every map a :class:`~subdiv_jax.stencil.Stencil`, so the backward pass gathers too), ``f`` one
 of the named :data:`BASES` (``"x"``, the parameter itself, unless a scheme's weights are not
-affine in it). A plan of
-``k`` levels applies its level maps in turn (:func:`refine`), or one factorised stencil. On the
-host a level is its matrices (:class:`HostTerm`); :func:`host_maps` gives them with given
-parameter values, :func:`host_levels_of` reads them back from the device tables.
+affine in it). A plan of ``k`` levels applies its level maps in turn (:func:`refine`), or one
+factorised stencil. On the host a level is its matrices (:class:`HostTerm`); :func:`host_maps`
+gives them with given parameter values, :func:`host_levels_of` reads them back from the device
+tables.
 
 Used by :class:`subdiv_jax.plan.Plan` (Loop's beta on the old vertices, the first rows) and
 :class:`subdiv_jax.curves.CurvePlan` (the 4-point tension on the odd rows, one value for all).
@@ -36,11 +36,6 @@ BASES: dict[str, Callable] = {
 }
 
 
-def basis_error(basis: str) -> str | None:
-    """Why ``basis`` is not a name of :data:`BASES`, or ``None``."""
-    return None if basis in BASES else f"unknown parameter basis {basis!r} (one of {sorted(BASES)})"
-
-
 class ParameterMap(eqx.Module):
     """``f(table)[index] * (stencil x)`` (``f(table)[0]`` on every row where ``index`` is
     ``None``), added to the rows ``start, start + step, ...`` of a level, ``rows = (start, step)``
@@ -53,8 +48,8 @@ class ParameterMap(eqx.Module):
     basis: str = eqx.field(static=True, default="x")
 
     def __check_init__(self):
-        if basis_error(self.basis):
-            raise ValueError(basis_error(self.basis))
+        if self.basis not in BASES:
+            raise ValueError(f"unknown parameter basis {self.basis!r} (one of {sorted(BASES)})")
 
     def __call__(self, x: Array, table: Array) -> Array:
         if self.basis != "x":  # in the working dtype (the identity leaves the table as it was)

@@ -155,12 +155,10 @@ class Kobbelt(Scheme):
         if self.learnable_tension:
             parts = tension_maps(topo, *features)
             edge_rows, face_rows = (m.tocoo() for m in parts.pop("1"))
-            terms = tuple(
-                ParameterTerm(name="tension", rows=m.row, cols=m.col, weights=m.data,
-                              index=np.zeros(n_v + n_e + n_f, dtype=np.int64), basis=basis)
-                for basis, m in ((basis, sp.vstack([sp.csr_matrix((n_v, n_v)), *pair]).tocoo())
-                                 for basis, pair in parts.items())
-            )
+            index = np.zeros(n_v + n_e + n_f, dtype=np.int64)
+            for basis, (edges, faces) in parts.items():
+                m = sp.vstack([sp.csr_matrix((n_v, n_v)), edges, faces]).tocoo()  # [child, V]
+                terms += (ParameterTerm("tension", m.row, m.col, m.data, index, basis=basis),)
         else:
             beyond = _coo(_points_beyond(topo, *features, diagonal_weight(t))[:3], (2 * n_e, n_v))
             # Edge points [E, V]: (1/2 + t)(p1 + p2) - t (p0 + p3), p0 and p3 the points beyond.
