@@ -14,6 +14,12 @@ triangle cage with its triangles paired into quads (:func:`pair_triangles`: gree
 pairs first; unpaired triangles stay), which has the scan's topology and about ``n`` vertices by
 construction. (pymeshlab's ``meshing_tri_to_quad_by_smart_triangle_pairing`` was tried for this:
 reading its polygons back with ``polygonal_face_list`` ran out of memory on the genus-12 test plate.)
+
+When both cages exist, a short trial fit of each (:func:`trial_energy`: Catmull-Clark, two levels,
+two outer iterations) decides: Instant Meshes' field-aligned cage is kept unless the paired cage's
+energy is lower by more than :data:`PREFER_RETOPOLOGY`. Measured at about 1000 vertices
+(``benchmarks/README.md``, "Catmull-Clark on quad cages"): the trial's ranking is the full fit's
+on the shared scans, where Instant Meshes' cages fitted 1.5x (demosthenes) and 1.6x (spot) worse.
 """
 
 from __future__ import annotations
@@ -32,6 +38,10 @@ from .targets import triangulate
 
 #: A retopology whose vertex count misses the request by more than this fraction is redone once.
 SIZE_TOLERANCE = 0.10
+#: The paired cage replaces Instant Meshes' when its trial energy is lower by more than this factor.
+PREFER_RETOPOLOGY = 1.1
+#: Scan samples of a trial fit.
+TRIAL_SAMPLES = 5000
 
 
 def quad_cage(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
@@ -46,13 +56,33 @@ def quad_cage(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarray]
     mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), triangulate(faces), process=True, validate=False)
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces, np.int64)
     want = _topology(f, len(v))
+    retopology = None
     try:
         qv, qf = retopologise(v, f, n_vertices)
         if _topology(qf, len(qv)) == want:
-            return qv, qf
+            retopology = qv, qf
     except CageError:
         pass
-    return paired_cage(v, f, n_vertices)
+    if retopology is None:
+        return paired_cage(v, f, n_vertices)
+    try:
+        paired = paired_cage(v, f, n_vertices)
+    except CageError:
+        return retopology
+    if trial_energy(v, f, *paired) * PREFER_RETOPOLOGY < trial_energy(v, f, *retopology):
+        return paired
+    return retopology
+
+
+def trial_energy(vertices, faces, cage_vertices, cage_faces) -> float:
+    """The fit energy of a Catmull-Clark cage after two outer iterations at two levels, against
+    :data:`TRIAL_SAMPLES` samples of the mesh ``(vertices, faces)``."""
+    from .fit import fit
+    from .targets import from_mesh
+
+    target = from_mesh(vertices, faces, samples=TRIAL_SAMPLES, seed=0)
+    result = fit(target, cage_vertices, cage_faces, "catmull_clark", 2, max_iterations=2, tol=0.0, measure_result=False)
+    return float(result.report["energy_history"][-1])
 
 
 def retopologise(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:

@@ -145,6 +145,22 @@ def test_quad_cage_falls_back_to_paired_triangles(scans, monkeypatch):
     assert abs(len(qv) - 300) <= 15
 
 
+def test_quad_cage_chooses_by_a_trial_fit(scans, monkeypatch):
+    """Of Instant Meshes' cage and the paired triangles, the trial fit picks the one that fits:
+    a retopology shrunk to half its size loses to the paired cage; one as good is kept."""
+    v, f = scans["spot"]
+    paired = quadcage.paired_cage(v, f, 300)
+    centre = paired[0].mean(axis=0)
+    shrunk = (centre + 0.5 * (paired[0] - centre), paired[1])
+    monkeypatch.setattr(quadcage, "retopologise", lambda *a: shrunk)
+    assert quadcage.trial_energy(v, f, *shrunk) > quadcage.PREFER_RETOPOLOGY * quadcage.trial_energy(v, f, *paired)
+    qv, qf = quadcage.quad_cage(v, f, 300)
+    np.testing.assert_array_equal(qv, paired[0])
+    monkeypatch.setattr(quadcage, "trial_energy", lambda vv, ff, cv, cf: 1.0 if cv is shrunk[0] else 1.05)
+    qv, _ = quadcage.quad_cage(v, f, 300)
+    assert qv is shrunk[0]  # within the margin: the field-aligned cage stays
+
+
 def test_quad_cage_of_a_point_cloud():
     rng = np.random.default_rng(0)
     p = rng.normal(size=(3000, 3)) * [1.0, 0.6, 0.4]
