@@ -88,6 +88,7 @@ from jaxtyping import Array, Float
 from . import creases
 from .errors import OptionError
 from .level_maps import padded
+from .rings import Rings, level_rings
 from .schemes import SCHEMES
 from .stencil import Stencil
 from .topology import Topology
@@ -167,16 +168,38 @@ def limit_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) -> 
     return masks
 
 
-def loop_masks(topo: Topology, sharp: creases.Sharpness, beta_table) -> LimitMasks:
-    """Loop's masks (see the module docstring); ``beta_table(max_valence)`` gives the scheme's
-    vertex weight per valence."""
-    ring = _Ring(topo, sharp)
+def child_limit_masks(rules, topo: Topology, sharp: creases.Sharpness, step, level: int) -> LimitMasks:
+    """The limit masks of the child level of ``step`` (``rules.refine(topo, sharp, level)``), as
+    :func:`limit_masks` of that level gives them; a split scheme reads them from the parent
+    ``topo`` without building the child's topology
+    (:meth:`~subdiv_jax.schemes.base.Scheme.child_limit_masks`).
+
+    Raises:
+        OptionError: the scheme has no limit masks.
+    """
+    masks = rules.child_limit_masks(topo, sharp, step, level)
+    if masks is None:
+        check_scheme(rules, learnable=False)
+        raise AssertionError("unreachable")
+    return masks
+
+
+def loop_masks(rings: Rings, beta_table) -> LimitMasks:
+    """Loop's masks (see the module docstring) of a level's rings; ``beta_table(max_valence)``
+    gives the scheme's vertex weight per valence."""
+    ring = _Ring(rings)
     return _loop_masks(ring, beta_table(max(int(ring.count.max()), 1)))
 
 
 def catmark_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) -> LimitMasks:
     """Catmull-Clark's masks (see the module docstring); ``rules`` refines once next to n-gons."""
     return _catmark_masks(rules, topo, sharp, level)
+
+
+def catmark_child_masks(rings: Rings) -> LimitMasks:
+    """Catmull-Clark's masks of the rings of a level after a Catmull-Clark step (all faces quads:
+    the direct masks everywhere)."""
+    return _catmark_direct(_Ring(rings))
 
 
 def plan_masks(plan) -> LimitMasks:
@@ -213,44 +236,34 @@ def unit_normals(t1: Float[Array, "*b 3"], t2: Float[Array, "*b 3"]) -> Float[Ar
 
 # ------------------------------------------------------------------------------------ ring data
 class _Ring:
-    """Per-vertex rule and per-ring-entry data of one level (all vectorised).
+    """Per-vertex rule and per-ring-entry data of one level (all vectorised), from its
+    :class:`~subdiv_jax.rings.Rings`.
 
-    Ring entries ``p`` are those of ``topo.rings``: ``owner[p]`` the vertex, ``j[p]`` the local
-    index, ``nbr[p]`` the neighbour, ``face[p]`` the face between ``nbr[p]`` and the next entry
-    (``-1`` past the end of an open fan) and ``diag[p]`` its corner opposite ``owner[p]`` (``-1``
-    unless the face is a quad).
+    Ring entries ``p``: ``owner[p]`` the vertex, ``j[p]`` the local index, ``nbr[p]`` the
+    neighbour, ``has_face[p]`` whether a face follows (false past the end of an open fan) and
+    ``diag[p]`` its corner opposite ``owner[p]`` (``-1`` unless the face is a quad).
     """
 
-    def __init__(self, topo: Topology, sharp: creases.Sharpness):
-        offsets, nbr, face = topo.rings
-        n_v = topo.n_vertices
+    def __init__(self, rings: Rings):
+        offsets, nbr = rings.offsets, rings.nbr
+        n_v = rings.n_vertices
         count = np.diff(offsets)
         owner = np.repeat(np.arange(n_v), count)
-        p = np.arange(len(nbr))
-        j = p - offsets[owner]
-        edge = topo.ring_edges
-        sharp_entry = sharp.edge[edge] > 0
-        rule = creases.vertex_rules(topo, sharp)  # corner, crease or smooth (darts are smooth)
+        j = np.arange(len(nbr)) - offsets[owner]
+        sharp_entry = rings.sharp
+        rule = rings.rule.copy()  # corner, crease or smooth (darts are smooth)
         # Smooth masks need a closed fan of at least three faces; valence 2 takes the corner masks.
         rule[(rule == SMOOTH) & (count < 3)] = CORNER
         c0 = np.full(n_v, np.iinfo(np.int64).max)
         c1 = np.full(n_v, -1)
         np.minimum.at(c0, owner[sharp_entry], j[sharp_entry])
         np.maximum.at(c1, owner[sharp_entry], j[sharp_entry])
-        # The next ring entry (wrapping around a closed fan) and the opposite corner of each quad.
-        last = j == count[owner] - 1
-        nxt = np.where(last, nbr[offsets[owner]], nbr[np.minimum(p + 1, max(len(p) - 1, 0))])
-        sizes = topo.faces.sizes
-        has_face = face >= 0
-        f = np.maximum(face, 0)
-        quad = has_face & (sizes[f] == 4)
-        corner_sum = np.add.reduceat(topo.faces.corners, topo.faces.offsets[:-1]) if topo.n_faces else np.zeros(0, np.int64)
-        diag = np.where(quad, corner_sum[f] - owner - nbr - nxt, -1)
-        self.topo = topo
+        diag = rings.diag
         self.n_v, self.count, self.owner, self.j, self.nbr = n_v, count, owner, j, nbr
         self.rule, self.c0, self.c1 = rule, c0, c1
         self.m = np.where(rule == CREASE, c1 - c0 - 1, -1)
-        self.has_face, self.quad, self.diag = has_face, quad, diag
+        self.has_face, self.diag = rings.has_face, diag
+        self.quad = np.zeros(len(nbr), dtype=bool) if diag is None else diag >= 0
 
     def entry(self, per_vertex: np.ndarray) -> np.ndarray:
         return per_vertex[self.owner]
@@ -266,8 +279,9 @@ class _Pattern:
 
     def __init__(self, ring: "_Ring"):
         v = np.arange(ring.n_v)
+        diag = np.full(len(ring.nbr), -1) if ring.diag is None else ring.diag
         rows = np.concatenate([v, ring.owner, ring.owner])
-        cols = np.concatenate([v, ring.nbr, ring.diag])
+        cols = np.concatenate([v, ring.nbr, diag])
         valid = np.flatnonzero(cols >= 0)
         keys = rows[valid] * np.int64(max(ring.n_v, 1)) + cols[valid]
         order = np.argsort(keys, kind="stable")
@@ -372,7 +386,7 @@ def _loop_masks(ring: _Ring, beta: np.ndarray) -> LimitMasks:
 
 # -------------------------------------------------------------------------------- Catmull-Clark
 def _catmark_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) -> LimitMasks:
-    ring = _Ring(topo, sharp)
+    ring = _Ring(level_rings(topo, sharp))
     masks = _catmark_direct(ring)
     # Vertices whose masks need face weights next to a face that is not a quad: use the masks of
     # their child one level down, composed with that level (see the module docstring).
@@ -382,7 +396,7 @@ def _catmark_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) 
         return masks
     step = rules.refine(topo, sharp, level)
     child = step.child_topology()
-    below = _catmark_direct(_Ring(child, step.child_sharpness(child, sharp.method)))
+    below = _catmark_direct(_Ring(level_rings(child, step.child_sharpness(child, sharp.method))))
     s = sp.csr_matrix((step.weights, (step.rows, step.cols)), shape=(child.n_vertices, topo.n_vertices))
     keep = sp.diags((~bad).astype(np.float64))
     take = sp.diags(bad.astype(np.float64))

@@ -462,6 +462,7 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
     host_levels = []
     pending = []
     masks = limit or tangents
+    limit_masks = limit_rules.limit_masks(rules, topo, sharp, 0) if masks and levels == 0 else None
     for level in range(levels):
         step = rules.refine(topo, sharp, level)
         n_child = step.faces.n_vertices
@@ -480,12 +481,14 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
         if evaluation == "levels":
             pending.append(packed_level(base, terms, dtype, packer))
         all_faces.append(step.faces)
-        if level + 1 < levels or masks:  # the last level's topology only for its limit masks
+        if level + 1 < levels:
             child = step.child_topology()
             sharp = step.child_sharpness(child, sharp.method)
             if tags is not None:
                 tags = crease_rules.child_edge_tags(topo, tags, child)
             topo = child
+        elif masks:  # the last level's masks, read from this level (its topology is never built)
+            limit_masks = limit_rules.child_limit_masks(rules, topo, sharp, step, level)
     info = PlanInfo(
         scheme=prep.scheme,
         levels=levels,
@@ -498,7 +501,7 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
         evaluation=evaluation,
         dtype=dtype,
         tags={k: None if v is None else np.asarray(v) for k, v in prep.tags.items()},
-        limit=limit_rules.limit_masks(rules, topo, sharp, levels) if masks else None,
+        limit=limit_masks,
     )
     limit_maps = limit_rules.LimitStencils.from_masks(info.limit, dtype, position=limit) if masks else None
     face_levels = tuple(on_device(f.as_array(), np.int32) for f in all_faces)

@@ -83,9 +83,12 @@ def masks_from_inputs(info: PlanInfo, base: Faces) -> limit_rules.LimitMasks:
     sharp, _ = crease_rules.initial_sharpness(
         topo, boundary=info.options["boundary"], crease_method=info.options["crease_method"], **info.tags
     )
-    for level in range(info.levels):
+    if info.levels == 0:
+        return limit_rules.padded_masks(limit_rules.limit_masks(rules, topo, sharp, 0), info.n_vertices[-1])
+    for level in range(info.levels - 1):
         step = rules.refine(topo, sharp, level)
         topo = step.child_topology()
         sharp = step.child_sharpness(topo, sharp.method)
-    masks = limit_rules.limit_masks(rules, topo, sharp, info.levels)
+    step = rules.refine(topo, sharp, info.levels - 1)
+    masks = limit_rules.child_limit_masks(rules, topo, sharp, step, info.levels - 1)
     return limit_rules.padded_masks(masks, info.n_vertices[-1])

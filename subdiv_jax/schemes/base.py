@@ -136,6 +136,13 @@ class Scheme:
         eye = sp.identity(topo.n_vertices, format="csr")
         return LimitMasks(position=eye, tangent_error=f"{self.NAME}: {self.INTERPOLATING}")
 
+    def child_limit_masks(self, topo: Topology, sharp: Sharpness, step: LevelRules, level: int):
+        """The limit masks of the child level of ``step = self.refine(topo, sharp, level)``, as
+        :meth:`limit_masks` of that level. By default from the child's topology; a scheme that
+        can read them from the parent overrides it."""
+        child = step.child_topology()
+        return self.limit_masks(child, step.child_sharpness(child, sharp.method), level + 1)
+
     def patch_error(self) -> str | None:
         """Why the evaluator's patches (``PATCH``) do not hold for these options, or ``None``."""
         return None

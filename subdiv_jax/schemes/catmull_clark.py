@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import creases
+from .. import rings as ring_data
 from ..mesh import Faces
 from ..topology import Topology
 from .base import LevelRules, Scheme
@@ -65,6 +66,54 @@ def child_edges(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
     return he_edge, np.concatenate([halves, spokes])
 
 
+def child_rings(topo: Topology, sharp: creases.Sharpness, vertex_sharpness: np.ndarray) -> ring_data.Rings:
+    """The rings of the quad split's vertices (:class:`subdiv_jax.rings.Rings`, ``vertex_sharpness``
+    ``[V + E + F]`` the child's), read from the parent ``topo`` with its sharpness ``sharp``.
+
+    Child half-edge ``4h`` runs along parent half-edge ``h``, so old vertex ``v`` has the edge points
+    of its parent ring, in the same order and from the same start, with the face points of the
+    faces between (``d_i``). Edge point ``V + e``, with ``e``'s half-edges ``h`` (``a -> b``, face
+    ``f``) and ``g`` (the other way, face ``f'``): ``b, V + E + f, a, V + E + f'`` with the quad corners
+    ``V + e(next h), V + e(prev h), V + e(next g), V + e(prev g)``, its child half-edges
+    ``4 next(h) + 3, 4 h + 1, ...``, started at the smallest; on a boundary the first three, open
+    after ``a``. Face point ``V + E + f`` of corners ``c_i`` (half-edges ``h_i``): ``V + e(prev h_i)``
+    with the corners ``c_i``, from ``i = 0``. Sharp: the halves of sharp parent edges
+    (:func:`subdiv_jax.rings.half_sharp`)."""
+    n_v, n_e = topo.n_vertices, topo.n_edges
+    half = ring_data.half_sharp(topo, sharp)
+    offsets, _, ring_f = topo.rings
+    has = ring_f >= 0
+    even = (np.diff(offsets), n_v + topo.ring_edges, has, np.where(has, n_v + n_e + ring_f, -1),
+            half[ring_data.ring_pairs(topo)])
+    h, g = topo.edge_he[:, 0], topo.edge_he[:, 1]
+    inner = g >= 0
+    g = np.where(inner, g, h)  # boundary rows: the last entry is cut off below
+    mid = n_v + topo.he_edge
+    centre = n_v + n_e + topo.he_face
+    nxt, prv = topo.he_next, topo.he_prev
+    at_src, at_dst = topo.he_end_pairs
+    nbr = np.stack([topo.he_dst[h], centre[h], topo.he_src[h], centre[g]], axis=1)
+    diag = np.stack([mid[nxt[h]], mid[prv[h]], mid[nxt[g]], mid[prv[g]]], axis=1)
+    sharp_e = np.zeros((n_e, 4), dtype=bool)
+    sharp_e[:, 0] = half[at_dst[h]]
+    sharp_e[:, 2] = half[at_src[h]]
+    key = np.stack([4 * nxt[h] + 3, 4 * h + 1, 4 * nxt[g] + 3, 4 * g + 1], axis=1)
+    key[~inner] = np.arange(4)  # an open fan starts at its boundary edge, to b
+    nbr, diag, sharp_e = ring_data.rotated([nbr, diag, sharp_e], key)
+    has_face = np.ones((n_e, 4), dtype=bool)
+    has_face[~inner, 2] = False
+    diag[~inner, 2] = -1
+    if inner.all():
+        odd = (np.full(n_e, 4), nbr.reshape(-1), has_face.reshape(-1), diag.reshape(-1), sharp_e.reshape(-1))
+    else:
+        keep = np.ones((n_e, 4), dtype=bool)
+        keep[~inner, 3] = False
+        odd = (np.where(inner, 4, 3), nbr[keep], has_face[keep], diag[keep], sharp_e[keep])
+    n_h = len(topo.he_src)
+    faces = (topo.faces.sizes, mid[prv], np.ones(n_h, dtype=bool), topo.he_src, np.zeros(n_h, dtype=bool))
+    return ring_data.assemble([even, odd, faces], vertex_sharpness, quads=True)
+
+
 class CatmullClark(Scheme):
     """Catmull-Clark subdivision of any polygon mesh (no options)."""
 
@@ -78,6 +127,12 @@ class CatmullClark(Scheme):
         from ..limit import catmark_masks
 
         return catmark_masks(self, topo, sharp, level)
+
+    def child_limit_masks(self, topo: Topology, sharp: creases.Sharpness, step: LevelRules, level: int):
+        """The limit masks of the split of ``topo`` from its rings (:func:`child_rings`)."""
+        from ..limit import catmark_child_masks
+
+        return catmark_child_masks(child_rings(topo, sharp, step.child_vertex_sharpness))
 
     def refine(self, topo: Topology, sharp: creases.Sharpness, level: int) -> LevelRules:
         """Stencils of one Catmull-Clark level with the given sharpness."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import creases
+from .. import rings as ring_data
 from ..errors import OptionError
 from ..mesh import Faces
 from ..topology import Topology
@@ -110,6 +111,44 @@ def child_edges(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
     return he_edge, edges
 
 
+def child_rings(topo: Topology, sharp: creases.Sharpness, vertex_sharpness: np.ndarray) -> ring_data.Rings:
+    """The rings of the 1-to-4 split's vertices (:class:`subdiv_jax.rings.Rings`, ``vertex_sharpness``
+    ``[V + E]`` the child's), read from the parent ``topo`` with its sharpness ``sharp``.
+
+    Child half-edge ``4h`` runs along parent half-edge ``h``, so old vertex ``v`` has the edge points
+    of its parent ring, in the same order and from the same start. Edge point ``V + e``, with
+    ``e``'s half-edges ``h`` (``a -> b``) and ``g`` (the other way): ``b, V + e(next h), V + e(prev h),
+    a, V + e(next g), V + e(prev g)``, its child half-edges ``4 next(h) + 2, 4 h + 9 - 3 (h mod 3),
+    4 h + 1, ...``, started at the smallest; on a boundary the first four, open after ``a``.
+    Sharp: the halves of sharp parent edges (:func:`subdiv_jax.rings.half_sharp`)."""
+    n_v, n_e = topo.n_vertices, topo.n_edges
+    half = ring_data.half_sharp(topo, sharp)
+    offsets, _, ring_f = topo.rings
+    even = (np.diff(offsets), n_v + topo.ring_edges, ring_f >= 0, None, half[ring_data.ring_pairs(topo)])
+    h, g = topo.edge_he[:, 0], topo.edge_he[:, 1]
+    inner = g >= 0
+    g = np.where(inner, g, h)  # boundary rows: the last two entries are cut off below
+    mid = n_v + topo.he_edge
+    nxt, prv = topo.he_next, topo.he_prev
+    at_src, at_dst = topo.he_end_pairs
+    nbr = np.stack([topo.he_dst[h], mid[nxt[h]], mid[prv[h]], topo.he_src[h], mid[nxt[g]], mid[prv[g]]], axis=1)
+    sharp_e = np.zeros((n_e, 6), dtype=bool)
+    sharp_e[:, 0] = half[at_dst[h]]
+    sharp_e[:, 3] = half[at_src[h]]
+    key = np.stack([4 * nxt[h] + 2, 4 * h + 9 - 3 * (h % 3), 4 * h + 1, 4 * nxt[g] + 2, 4 * g + 9 - 3 * (g % 3), 4 * g + 1], axis=1)
+    key[~inner] = np.arange(6)  # an open fan starts at its boundary edge, to b
+    nbr, sharp_e = ring_data.rotated([nbr, sharp_e], key)
+    has_face = np.ones((n_e, 6), dtype=bool)
+    has_face[~inner, 3] = False
+    if inner.all():
+        odd = (np.full(n_e, 6), nbr.reshape(-1), has_face.reshape(-1), None, sharp_e.reshape(-1))
+    else:
+        keep = np.ones((n_e, 6), dtype=bool)
+        keep[~inner, 4:] = False
+        odd = (np.where(inner, 6, 4), nbr[keep], has_face[keep], None, sharp_e[keep])
+    return ring_data.assemble([even, odd], vertex_sharpness, quads=False)
+
+
 #: Values of the ``learnable_beta`` option.
 LEARNABLE_BETA = (False, True, "per_vertex")
 
@@ -149,7 +188,16 @@ class Loop(Scheme):
         """Loop's limit masks with this scheme's beta (:mod:`subdiv_jax.limit`)."""
         from ..limit import loop_masks
 
-        return loop_masks(topo, sharp, lambda max_valence: beta_table(self.beta, max_valence))
+        return loop_masks(ring_data.level_rings(topo, sharp, quads=False), self._beta_table)
+
+    def child_limit_masks(self, topo: Topology, sharp: creases.Sharpness, step: LevelRules, level: int):
+        """The limit masks of the split of ``topo`` from its rings (:func:`child_rings`)."""
+        from ..limit import loop_masks
+
+        return loop_masks(child_rings(topo, sharp, step.child_vertex_sharpness), self._beta_table)
+
+    def _beta_table(self, max_valence: int) -> np.ndarray:
+        return beta_table(self.beta, max_valence)
 
     def patch_error(self) -> str | None:
         b6 = beta_table(self.beta, 6)[6]
