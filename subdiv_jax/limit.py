@@ -76,7 +76,6 @@ its method ``limit_masks(topo, sharp, level) -> LimitMasks`` (Loop and Catmull-C
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import equinox as eqx
@@ -88,6 +87,7 @@ from jaxtyping import Array, Float
 from . import creases
 from .errors import OptionError
 from .level_maps import padded
+from .limit_rows import RingEntries, Weights
 from .rings import Rings, level_rings
 from .schemes import SCHEMES
 from .stencil import Stencil
@@ -187,7 +187,7 @@ def child_limit_masks(rules, topo: Topology, sharp: creases.Sharpness, step, lev
 def loop_masks(rings: Rings, beta_table) -> LimitMasks:
     """Loop's masks (see the module docstring) of a level's rings; ``beta_table(max_valence)``
     gives the scheme's vertex weight per valence."""
-    ring = _Ring(rings)
+    ring = RingEntries(rings)
     return _loop_masks(ring, beta_table(max(int(ring.count.max()), 1)))
 
 
@@ -199,7 +199,7 @@ def catmark_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) -
 def catmark_child_masks(rings: Rings) -> LimitMasks:
     """Catmull-Clark's masks of the rings of a level after a Catmull-Clark step (all faces quads:
     the direct masks everywhere)."""
-    return _catmark_direct(_Ring(rings))
+    return _catmark_direct(RingEntries(rings))
 
 
 def plan_masks(plan) -> LimitMasks:
@@ -234,96 +234,12 @@ def unit_normals(t1: Float[Array, "*b 3"], t2: Float[Array, "*b 3"]) -> Float[Ar
     return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
 
 
-# ------------------------------------------------------------------------------------ ring data
-class _Ring:
-    """Per-vertex rule and per-ring-entry data of one level (all vectorised), from its
-    :class:`~subdiv_jax.rings.Rings`.
-
-    Ring entries ``p``: ``owner[p]`` the vertex, ``j[p]`` the local index, ``nbr[p]`` the
-    neighbour, ``has_face[p]`` whether a face follows (false past the end of an open fan) and
-    ``diag[p]`` its corner opposite ``owner[p]`` (``-1`` unless the face is a quad).
-    """
-
-    def __init__(self, rings: Rings):
-        offsets, nbr = rings.offsets, rings.nbr
-        n_v = rings.n_vertices
-        count = np.diff(offsets)
-        owner = np.repeat(np.arange(n_v), count)
-        j = np.arange(len(nbr)) - offsets[owner]
-        sharp_entry = rings.sharp
-        rule = rings.rule.copy()  # corner, crease or smooth (darts are smooth)
-        # Smooth masks need a closed fan of at least three faces; valence 2 takes the corner masks.
-        rule[(rule == SMOOTH) & (count < 3)] = CORNER
-        c0 = np.full(n_v, np.iinfo(np.int64).max)
-        c1 = np.full(n_v, -1)
-        np.minimum.at(c0, owner[sharp_entry], j[sharp_entry])
-        np.maximum.at(c1, owner[sharp_entry], j[sharp_entry])
-        diag = rings.diag
-        self.n_v, self.count, self.owner, self.j, self.nbr = n_v, count, owner, j, nbr
-        self.rule, self.c0, self.c1 = rule, c0, c1
-        self.m = np.where(rule == CREASE, c1 - c0 - 1, -1)
-        self.has_face, self.diag = rings.has_face, diag
-        self.quad = np.zeros(len(nbr), dtype=bool) if diag is None else diag >= 0
-
-    def entry(self, per_vertex: np.ndarray) -> np.ndarray:
-        return per_vertex[self.owner]
-
-    @functools.cached_property
-    def pattern(self) -> _Pattern:
-        return _Pattern(self)
-
-
-class _Pattern:
-    """The entries ``(owner, centre | neighbour | quad corner)`` of a level's masks, sorted by row
-    and column once, so that each mask is a sum of its weights per entry (no sort per mask)."""
-
-    def __init__(self, ring: "_Ring"):
-        v = np.arange(ring.n_v)
-        diag = np.full(len(ring.nbr), -1) if ring.diag is None else ring.diag
-        rows = np.concatenate([v, ring.owner, ring.owner])
-        cols = np.concatenate([v, ring.nbr, diag])
-        valid = np.flatnonzero(cols >= 0)
-        keys = rows[valid] * np.int64(max(ring.n_v, 1)) + cols[valid]
-        order = np.argsort(keys, kind="stable")
-        self.take = valid[order]  # the weight of each sorted entry
-        keys = keys[order]
-        first = np.concatenate([[True], keys[1:] != keys[:-1]]) if len(keys) else np.zeros(0, bool)
-        self.entry = np.cumsum(first) - 1  # [valid] the distinct entry of each sorted weight
-        self.rows, self.cols = np.divmod(keys[first], np.int64(max(ring.n_v, 1)))
-        self.n = ring.n_v
-
-    def csr(self, weights: np.ndarray) -> sp.csr_matrix:
-        """CSR ``[n, n]`` of the weights ``[n + 2 R]`` (centres, neighbours, quad corners):
-        duplicates summed, zeros (and ``|w| < 1e-15``: ``cos(pi/2)`` and the like) dropped."""
-        w = weights[self.take]
-        w = np.where(np.abs(w) < 1e-15, 0.0, w)
-        total = np.bincount(self.entry, weights=w, minlength=len(self.rows))
-        keep = total != 0
-        index = np.int32 if self.n < 2**31 - 1 else np.int64
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(self.rows[keep], minlength=self.n))]).astype(index)
-        return sp.csr_matrix((total[keep], self.cols[keep].astype(index), indptr), shape=(self.n, self.n))
-
-
-class _Weights:
-    """Accumulates one mask: a weight per vertex (centre), per ring entry (neighbour) and per
-    ring entry's quad corner (``d_i``)."""
-
-    def __init__(self, ring: _Ring):
-        self.ring = ring
-        self.centre = np.zeros(ring.n_v)
-        self.edge = np.zeros(len(ring.nbr))
-        self.face = np.zeros(len(ring.nbr))
-
-    def csr(self) -> sp.csr_matrix:
-        return self.ring.pattern.csr(np.concatenate([self.centre, self.edge, self.face]))
-
-
-def _common(ring: _Ring, scale_t1: float, corner_scale: float):
+def _common(ring: RingEntries, scale_t1: float, corner_scale: float):
     """Position and tangent masks shared by Loop and Catmull-Clark: corner and crease rows.
 
     Returns ``(position, t1, t2)`` accumulators with the corner rows and the crease position and
     ``t1`` rows filled in (``t1 = scale_t1 (e_a - e_b)``, corner tangents ``corner_scale``)."""
-    pos, t1, t2 = _Weights(ring), _Weights(ring), _Weights(ring)
+    pos, t1, t2 = Weights(ring), Weights(ring), Weights(ring)
     rule_v = ring.rule
     rule_e = ring.entry(rule_v)
     j = ring.j
@@ -344,22 +260,28 @@ def _common(ring: _Ring, scale_t1: float, corner_scale: float):
 
 
 # ----------------------------------------------------------------------------------------- Loop
-def _loop_masks(ring: _Ring, beta: np.ndarray) -> LimitMasks:
+def _loop_masks(ring: RingEntries, beta: np.ndarray) -> LimitMasks:
+    pos, t1, t2 = Weights(ring), Weights(ring), Weights(ring)
+    # Smooth, per valence n and index j: c = 1 / (n + 3 / (8 beta)) per neighbour (0 for beta = 0:
+    # the vertex never moves), t1 = cos(2 pi j / n), t2 = sin(2 pi j / n).
+    n, j, _, _ = ring.by_valence
+    b = beta[n.astype(np.int64)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(b != 0, 1.0 / (n + 3.0 / (8.0 * np.where(b != 0, b, 1.0))), 0.0)
+    angle = 2.0 * np.pi * j / np.maximum(n, 1)
+    smooth = ring.rule == SMOOTH
+    pos.smooth(smooth, 1.0 - n * c, c)
+    t1.smooth(smooth, np.zeros_like(n), np.cos(angle))
+    t2.smooth(smooth, np.zeros_like(n), np.sin(angle))
+    for full, part in zip((pos, t1, t2), _loop_sharp(ring.subset(~smooth))):
+        full.put(part)
+    return LimitMasks(position=pos.csr(), tangent1=t1.csr(), tangent2=t2.csr())
+
+
+def _loop_sharp(ring: RingEntries) -> tuple[Weights, Weights, Weights]:
+    """Loop's corner and crease rows (``ring`` has no smooth vertex)."""
     pos, t1, t2 = _common(ring, scale_t1=1.5, corner_scale=3.0)
     j = ring.j
-    n_v = ring.count.astype(np.float64)
-    n_e = ring.entry(n_v)
-    # Smooth: c = 1 / (n + 3 / (8 beta)) per neighbour (0 for beta = 0: the vertex never moves).
-    smooth_v = ring.rule == SMOOTH
-    smooth_e = ring.entry(smooth_v)
-    b = beta[np.where(smooth_v, ring.count, 0)]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = np.where(b != 0, 1.0 / (n_v + 3.0 / (8.0 * np.where(b != 0, b, 1.0))), 0.0)
-    pos.centre[smooth_v] = 1.0 - n_v[smooth_v] * c[smooth_v]
-    pos.edge[smooth_e] = ring.entry(c)[smooth_e]
-    angle = 2.0 * np.pi * j / np.maximum(n_e, 1)
-    t1.edge[smooth_e] = np.cos(angle[smooth_e])
-    t2.edge[smooth_e] = np.sin(angle[smooth_e])
     # Crease: t2 by the number m of edges strictly between the two crease edges.
     crease_v = ring.rule == CREASE
     m_v = ring.m
@@ -381,12 +303,12 @@ def _loop_masks(ring: _Ring, beta: np.ndarray) -> LimitMasks:
     t2.edge[ends & big] = -3.0 * np.sin(theta[ends & big])
     sel = inner & big
     t2.edge[sel] = 6.0 * (1.0 - np.cos(theta[sel])) * np.sin(i[sel] * theta[sel])
-    return LimitMasks(position=pos.csr(), tangent1=t1.csr(), tangent2=t2.csr())
+    return pos, t1, t2
 
 
 # -------------------------------------------------------------------------------- Catmull-Clark
 def _catmark_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) -> LimitMasks:
-    ring = _Ring(level_rings(topo, sharp))
+    ring = RingEntries(level_rings(topo, sharp))
     masks = _catmark_direct(ring)
     # Vertices whose masks need face weights next to a face that is not a quad: use the masks of
     # their child one level down, composed with that level (see the module docstring).
@@ -396,7 +318,7 @@ def _catmark_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) 
         return masks
     step = rules.refine(topo, sharp, level)
     child = step.child_topology()
-    below = _catmark_direct(_Ring(level_rings(child, step.child_sharpness(child, sharp.method))))
+    below = _catmark_direct(RingEntries(level_rings(child, step.child_sharpness(child, sharp.method))))
     s = sp.csr_matrix((step.weights, (step.rows, step.cols)), shape=(child.n_vertices, topo.n_vertices))
     keep = sp.diags((~bad).astype(np.float64))
     take = sp.diags(bad.astype(np.float64))
@@ -414,7 +336,7 @@ def _catmark_masks(rules, topo: Topology, sharp: creases.Sharpness, level: int) 
     )
 
 
-def _catmark_face_span(ring: _Ring) -> np.ndarray:
+def _catmark_face_span(ring: RingEntries) -> np.ndarray:
     """``[entries] bool``: the faces whose opposite corners a vertex's masks weigh."""
     rule_e = ring.entry(ring.rule)
     i = ring.j - ring.entry(ring.c0)
@@ -424,26 +346,30 @@ def _catmark_face_span(ring: _Ring) -> np.ndarray:
     return smooth | crease
 
 
-def _catmark_direct(ring: _Ring) -> LimitMasks:
-    pos, t1, t2 = _common(ring, scale_t1=0.5, corner_scale=1.0)
-    j = ring.j
-    n_v = ring.count.astype(np.float64)
-    smooth_v = ring.rule == SMOOTH
-    smooth_e = ring.entry(smooth_v)
+def _catmark_direct(ring: RingEntries) -> LimitMasks:
+    pos, t1, t2 = Weights(ring), Weights(ring), Weights(ring)
+    # Smooth, per valence n and index j.
+    n_v, j, _, _ = ring.by_valence
+    smooth = ring.rule == SMOOTH
     n = np.maximum(n_v, 1)
-    pos.centre[smooth_v] = (n / (n + 5))[smooth_v]
-    f_w = ring.entry(1.0 / (n * (n + 5)))
-    pos.edge[smooth_e] = 4.0 * f_w[smooth_e]
-    pos.face[smooth_e] = f_w[smooth_e]
+    f_w = 1.0 / (n * (n + 5))
+    pos.smooth(smooth, n / (n + 5), 4.0 * f_w, f_w)
     # Smooth tangents: t1 on e_i and d_i; t2 the same weights one neighbour further round.
     t = 2.0 * np.pi / np.maximum(n_v, 3)  # smooth vertices have n >= 3
     lam = 5.0 / 16.0 + (np.cos(t) + np.cos(t / 2) * np.sqrt(2.0 * (9.0 + np.cos(t)))) / 16.0
-    t_e = ring.entry(t)
-    face_scale = ring.entry(1.0 / (4.0 * lam - 1.0))
+    face_scale = 1.0 / (4.0 * lam - 1.0)
     for acc, shift in ((t1, 0), (t2, 1)):
-        a = (j - shift) * t_e
-        acc.edge[smooth_e] = (4.0 * np.cos(a))[smooth_e]
-        acc.face[smooth_e] = (face_scale * (np.cos(a) + np.cos(a + t_e)))[smooth_e]
+        a = (j - shift) * t
+        acc.smooth(smooth, np.zeros_like(n), 4.0 * np.cos(a), face_scale * (np.cos(a) + np.cos(a + t)))
+    for full, part in zip((pos, t1, t2), _catmark_sharp(ring.subset(~smooth))):
+        full.put(part)
+    return LimitMasks(position=pos.csr(), tangent1=t1.csr(), tangent2=t2.csr())
+
+
+def _catmark_sharp(ring: RingEntries) -> tuple[Weights, Weights, Weights]:
+    """Catmull-Clark's corner and crease rows (``ring`` has no smooth vertex)."""
+    pos, t1, t2 = _common(ring, scale_t1=0.5, corner_scale=1.0)
+    j = ring.j
     # Crease t2: m = 0 the single-face rule, m >= 1 Biermann et al.'s (m = 1: regular boundary).
     crease_v = ring.rule == CREASE
     m_v = ring.m
@@ -467,4 +393,4 @@ def _catmark_direct(ring: _Ring) -> LimitMasks:
     t2.edge[sel] = (-r_e * (1.0 + 2.0 * np.cos(th_e)) * s_e)[sel]
     t2.edge[inner] = (4.0 * np.sin(i * th_e) * s_e)[inner]
     t2.face[faces] = ((np.sin(i * th_e) + np.sin((i + 1) * th_e)) * s_e)[faces]
-    return LimitMasks(position=pos.csr(), tangent1=t1.csr(), tangent2=t2.csr())
+    return pos, t1, t2

@@ -1,0 +1,187 @@
+"""The rows of a level's limit masks: per-entry ring data, weights per entry, CSR assembly.
+
+:class:`RingEntries` spreads a level's :class:`~subdiv_jax.rings.Rings` over its ring entries
+(owner, local index, the two sharp entries of a crease); :class:`Weights` holds one mask as a
+weight per vertex (the centre), per ring entry (the neighbour) and per ring entry's quad corner;
+:class:`Pattern` places those weights in CSR order once per level (each row's entries sorted by
+column, in C, instead of a sort of all entries), so that each mask is one gather. The formulas
+themselves are in :mod:`subdiv_jax.limit`.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import scipy.sparse as sp
+
+from .creases import CORNER, CREASE, SMOOTH
+from .rings import Rings
+
+
+class RingEntries:
+    """Per-vertex rule and per-ring-entry data of one level (all vectorised).
+
+    Ring entries ``p``: ``owner[p]`` the vertex, ``j[p]`` the local index, ``nbr[p]`` the
+    neighbour, ``has_face[p]`` whether a face follows (false past the end of an open fan), ``quad``
+    whether it is a quad and ``diag[p]`` its corner opposite ``owner[p]`` (``-1`` unless a quad;
+    ``None`` for a level without quads). Per vertex: ``count`` the valence, ``rule`` (a valence
+    below 3 without crease takes the corner rule), ``c0 < c1`` the local indices of the first
+    and last sharp entry and ``m`` the number of entries strictly between them at a crease.
+    """
+
+    def __init__(self, rings: Rings):
+        offsets, nbr = rings.offsets, rings.nbr
+        n_v = rings.n_vertices
+        count = np.diff(offsets)
+        owner = np.repeat(np.arange(n_v), count)
+        j = np.arange(len(nbr)) - offsets[owner]
+        sharp_entry = np.flatnonzero(rings.sharp)
+        rule = rings.rule.copy()  # corner, crease or smooth (darts are smooth)
+        # Smooth masks need a closed fan of at least three faces; valence 2 takes the corner masks.
+        rule[(rule == SMOOTH) & (count < 3)] = CORNER
+        c0 = np.full(n_v, np.iinfo(np.int64).max)
+        c1 = np.full(n_v, -1)
+        np.minimum.at(c0, owner[sharp_entry], j[sharp_entry])
+        np.maximum.at(c1, owner[sharp_entry], j[sharp_entry])
+        self.n_v, self.count, self.owner, self.j, self.nbr = n_v, count, owner, j, nbr
+        self.offsets = offsets
+        self.rule, self.c0, self.c1 = rule, c0, c1
+        self.m = np.where(rule == CREASE, c1 - c0 - 1, -1)
+        self.has_face, self.diag = rings.has_face, rings.diag
+        self.quad = np.zeros(len(nbr), dtype=bool) if rings.diag is None else rings.diag >= 0
+        self.vertices = self.entries = None  # a subset's rows and entries in the whole level
+
+    def entry(self, per_vertex: np.ndarray) -> np.ndarray:
+        return per_vertex[self.owner]
+
+    def subset(self, vertices: np.ndarray) -> "RingEntries":
+        """The vertices where ``vertices [V] bool`` holds, with their entries (for the rules that
+        are not a function of the valence alone); ``.vertices`` and ``.entries`` index the level."""
+        sub = object.__new__(RingEntries)
+        rows = np.flatnonzero(vertices)
+        entries = np.flatnonzero(vertices[self.owner])
+        renumber = np.cumsum(vertices) - 1
+        sub.n_v, sub.count, sub.owner = len(rows), self.count[rows], renumber[self.owner[entries]]
+        sub.j, sub.nbr = self.j[entries], self.nbr[entries]
+        sub.offsets = None
+        sub.rule, sub.c0, sub.c1, sub.m = self.rule[rows], self.c0[rows], self.c1[rows], self.m[rows]
+        sub.has_face, sub.quad = self.has_face[entries], self.quad[entries]
+        sub.diag = None if self.diag is None else self.diag[entries]
+        sub.vertices, sub.entries = rows, entries
+        return sub
+
+    @functools.cached_property
+    def by_valence(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(n [T] float64, j [T], key [R], first [V])``: the pairs ``(valence n, index j < n)`` of
+        the valences present, the pair of each ring entry and of each vertex's entry ``j = 0``
+        (``0`` for a vertex without entries). A smooth row's weights are functions of these pairs
+        alone: evaluated once per pair, gathered per entry."""
+        present = np.flatnonzero(np.bincount(self.count, minlength=1))
+        present = present[present > 0]
+        start = np.zeros(int(self.count.max()) + 1 if self.n_v else 1, dtype=np.int64)
+        start[present] = np.concatenate([[0], np.cumsum(present)[:-1]])
+        n = np.repeat(present, present)
+        j = np.arange(len(n)) - np.repeat(start[present], present)
+        first = start[self.count]
+        return n.astype(np.float64), j, self.entry(first) + self.j, first
+
+    @functools.cached_property
+    def pattern(self) -> "Pattern":
+        return Pattern(self)
+
+
+class Weights:
+    """One mask being built: a weight per vertex (``centre``), per ring entry (``edge``, on the
+    neighbour) and per ring entry's quad corner (``face``; ``None`` for a level without quads)."""
+
+    def __init__(self, ring: RingEntries):
+        self.ring = ring
+        self.centre = np.zeros(ring.n_v)
+        self.edge = np.zeros(len(ring.j))
+        self.face = None if ring.diag is None else np.zeros(len(ring.j))
+
+    def smooth(self, rows: np.ndarray, centre: np.ndarray, edge: np.ndarray, face: np.ndarray | None = None) -> None:
+        """Set the vertices ``rows [V] bool`` (and their entries) from weights per
+        :attr:`RingEntries.by_valence` pair (``centre`` read at each vertex's ``j = 0`` pair);
+        the other rows are set afterwards by :meth:`put`."""
+        _, _, key, first = self.ring.by_valence
+        if not len(centre):  # no ring entries anywhere
+            return
+        self.centre = np.where(rows, centre[first], 0.0)
+        self.edge = edge[key]
+        if face is not None:
+            self.face = face[key]
+
+    def put(self, sub: "Weights") -> None:
+        """Overwrite the rows of a :meth:`RingEntries.subset` with its weights ``sub``."""
+        self.centre[sub.ring.vertices] = sub.centre
+        self.edge[sub.ring.entries] = sub.edge
+        if self.face is not None:
+            self.face[sub.ring.entries] = sub.face
+
+    def csr(self) -> sp.csr_matrix:
+        parts = [self.centre, self.edge] + ([] if self.face is None else [self.face])
+        return self.ring.pattern.csr(np.concatenate(parts))
+
+
+class Pattern:
+    """The entries ``(owner, centre | neighbour | quad corner)`` of a level's masks in CSR order
+    (by row, then column), placed once, so that each mask is a gather of its weights.
+
+    Each row's entries are laid out together (centre, neighbours, quad corners) and sorted by
+    column within the row (scipy's ``sort_indices``); where a column repeats in a row (rare:
+    tiny valences) the repeats are summed in the order centre, neighbours, quad corners, each by
+    ring position."""
+
+    def __init__(self, ring: RingEntries):
+        n, r = ring.n_v, len(ring.j)
+        count, owner, offsets = ring.count, ring.owner, ring.offsets
+        quads = ring.diag is not None
+        # Row v holds 1 + count (+ count quad corners) slots, from start[v].
+        per_row = 1 + count * (2 if quads else 1)
+        indptr = np.concatenate([[0], np.cumsum(per_row)])
+        start = indptr[:-1]
+        at = np.arange(r) + (offsets[:-1] * quads)[owner] + owner + 1
+        index = np.int32 if n + 1 < 2**31 - 1 else np.int64
+        cols = np.empty(indptr[-1], dtype=index)
+        ids = np.empty(indptr[-1], dtype=np.int64)  # each slot's weight in [centre, edge, face]
+        cols[start] = np.arange(n)
+        ids[start] = np.arange(n)
+        cols[at] = ring.nbr
+        ids[at] = n + np.arange(r)
+        if quads:
+            at = at + count[owner]
+            cols[at] = np.where(ring.diag >= 0, ring.diag, n)  # column n: no quad, dropped below
+            ids[at] = n + r + np.arange(r)
+        m = sp.csr_matrix((ids, cols, indptr.astype(index)), shape=(n, n + 1))
+        m.sort_indices()
+        cols, ids = m.indices, m.data
+        keep = cols < n
+        if not keep.all():
+            cols, ids = cols[keep], ids[keep]
+            kept = np.concatenate([[0], np.cumsum(keep)])
+            indptr = kept[indptr]
+        rows_end = indptr[1:-1]
+        same = cols[1:] == cols[:-1]
+        same[rows_end[(rows_end > 0) & (rows_end < len(cols))] - 1] = False
+        self.entry = None
+        if same.any():  # repeated columns: sum them, in the order of their weights
+            first = np.concatenate([[True], ~same])
+            self.entry = np.cumsum(first) - 1
+            rows = np.repeat(np.arange(n), np.diff(indptr))
+            order = np.lexsort((ids, cols, rows))
+            ids = ids[order]
+            cols, indptr = cols[first], np.concatenate([[0], np.cumsum(np.bincount(rows[first], minlength=n))])
+        self.take, self.cols, self.indptr, self.n, self.index = ids, cols, indptr, n, index
+
+    def csr(self, weights: np.ndarray) -> sp.csr_matrix:
+        """CSR ``[n, n]`` of the weights (``[centre | edge | face]``): repeats summed, zeros (and
+        ``|w| < 1e-15``: ``cos(pi/2)`` and the like) dropped."""
+        w = weights[self.take]
+        w[np.abs(w) < 1e-15] = 0.0
+        if self.entry is not None:
+            w = np.bincount(self.entry, weights=w, minlength=len(self.cols))
+        keep = w != 0
+        kept = np.concatenate([[0], np.cumsum(keep)])
+        return sp.csr_matrix((w[keep], self.cols[keep], kept[self.indptr].astype(self.index)), shape=(self.n, self.n))
