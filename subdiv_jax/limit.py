@@ -77,6 +77,7 @@ its method ``limit_masks(topo, sharp, level) -> LimitMasks`` (Loop and Catmull-C
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -132,6 +133,17 @@ class LimitStencils(eqx.Module):
             tangent2=pack(masks.tangent2),
             tangent_error=masks.tangent_error,
         )
+
+
+    @classmethod
+    def from_masks_async(cls, masks: LimitMasks, executor, dtype, *, position: bool = True) -> Callable[[], "LimitStencils"]:
+        """:meth:`from_masks` with the tables packed on ``executor`` threads; returns a function
+        that waits for them and makes the device arrays in the calling thread."""
+        def pack(m):
+            return (lambda: None) if m is None else Stencil.from_scipy_async(m, executor, dtype=dtype)
+
+        made = [pack(masks.position if position else None), pack(masks.tangent1), pack(masks.tangent2)]
+        return lambda: cls(position=made[0](), tangent1=made[1](), tangent2=made[2](), tangent_error=masks.tangent_error)
 
 
 def check_scheme(rules, *, learnable: bool) -> None:

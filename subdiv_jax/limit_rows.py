@@ -160,7 +160,7 @@ class Pattern:
         keep = cols < n
         if not keep.all():
             cols, ids = cols[keep], ids[keep]
-            kept = np.concatenate([[0], np.cumsum(keep)])
+            kept = np.concatenate([[0], np.cumsum(keep, dtype=np.int32 if len(keep) < 2**31 - 1 else np.int64)])
             indptr = kept[indptr]
         rows_end = indptr[1:-1]
         same = cols[1:] == cols[:-1]
@@ -179,9 +179,11 @@ class Pattern:
         """CSR ``[n, n]`` of the weights (``[centre | edge | face]``): repeats summed, zeros (and
         ``|w| < 1e-15``: ``cos(pi/2)`` and the like) dropped."""
         w = weights[self.take]
-        w[np.abs(w) < 1e-15] = 0.0
-        if self.entry is not None:
+        if self.entry is None:
+            keep = ~(np.abs(w) < 1e-15)
+        else:
+            w[np.abs(w) < 1e-15] = 0.0
             w = np.bincount(self.entry, weights=w, minlength=len(self.cols))
-        keep = w != 0
-        kept = np.concatenate([[0], np.cumsum(keep)])
+            keep = w != 0
+        kept = np.concatenate([[0], np.cumsum(keep, dtype=np.int32 if len(w) < 2**31 - 1 else np.int64)])
         return sp.csr_matrix((w[keep], self.cols[keep], kept[self.indptr].astype(self.index)), shape=(self.n, self.n))

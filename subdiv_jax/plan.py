@@ -503,14 +503,16 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
         tags={k: None if v is None else np.asarray(v) for k, v in prep.tags.items()},
         limit=limit_masks,
     )
-    limit_maps = limit_rules.LimitStencils.from_masks(info.limit, dtype, position=limit) if masks else None
+    made_limit = (limit_rules.LimitStencils.from_masks_async(info.limit, packer, dtype, position=limit) if masks
+                  else lambda: None)
     face_levels = tuple(on_device(f.as_array(), np.int32) for f in all_faces)
     counts = on_device([(f.n_vertices, f.n_faces) for f in all_faces], np.int32)
     if evaluation == "factorised" and host_levels:
         composed = Stencil.factorised([b for b, _ in host_levels], dtype=dtype)
         return Plan(level_maps=(), composed=composed, params={}, face_levels=face_levels, counts=counts, info=info,
-                    limit_maps=limit_maps)
+                    limit_maps=made_limit())
     maps = tuple(made() for made in pending)
+    limit_maps = made_limit()
     params = {name: on_device(table, dtype) for name, table in parameters.items()}
     bounds = {}
     if "crease_sharpness" in parameters:

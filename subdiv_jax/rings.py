@@ -96,7 +96,7 @@ def assemble(parts: list[tuple[np.ndarray, ...]], vertex_sharpness: np.ndarray, 
     count = np.concatenate([p[0] for p in parts])
     sharp = np.concatenate([p[4] for p in parts])
     offsets = np.concatenate([[0], np.cumsum(count)])
-    seen = np.concatenate([[0], np.cumsum(sharp)])
+    seen = np.concatenate([[0], np.cumsum(sharp, dtype=np.int32 if len(sharp) < 2**31 - 1 else np.int64)])
     n_sharp = seen[offsets[1:]] - seen[offsets[:-1]]
     return Rings(
         offsets=offsets,

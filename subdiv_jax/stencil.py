@@ -278,12 +278,16 @@ def _pack(csr: sp.csr_matrix, shape: tuple[int, int] | None = None) -> tuple[np.
     starts = csr.indptr[long_rows] + width
     over = np.repeat(starts - np.cumsum(lens) + lens, lens) + np.arange(lens.sum())
     row_of = np.repeat(long_rows, lens)
-    fits = np.ones(csr.nnz, dtype=bool)
-    fits[over] = False
     # Row-major boolean assignment visits the slots in CSR order: no per-entry positions needed.
     used = np.arange(width) < np.minimum(counts, width)[:, None]
-    index[used] = csr.indices[fits]
-    weight[used] = csr.data[fits]
+    if len(over):
+        fits = np.ones(csr.nnz, dtype=bool)
+        fits[over] = False
+        index[used] = csr.indices[fits]
+        weight[used] = csr.data[fits]
+    else:
+        index[used] = csr.indices[: csr.nnz]
+        weight[used] = csr.data[: csr.nnz]
     # The overflow list is padded (row 0, the zero column) to a power of two, so that meshes
     # of the same sizes and similar valences give arrays of the same shapes: one compiled program.
     pad = tail - len(over)
