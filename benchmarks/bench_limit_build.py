@@ -3,7 +3,9 @@
 
 For Loop on an icosphere and Catmull-Clark on a quad sphere (3 levels by default), the median
 wall time of ``sj.plan`` without and with ``limit=True``, and of the limit masks of the last
-level alone (``subdiv_jax.limit.limit_masks``: ordered rings, rules, the three mask matrices).
+level alone (``subdiv_jax.limit.child_limit_masks`` where the checkout has it: read from the level
+before, as the plan does, its rings included; else ``limit_masks`` of the last level's topology:
+ordered rings, rules, the three mask matrices).
 To compare two revisions, run it from each checkout, one after the other:
 
     python benchmarks/bench_limit_build.py
@@ -13,6 +15,7 @@ To compare two revisions, run it from each checkout, one after the other:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 
@@ -54,13 +57,19 @@ def main(argv=None) -> int:
         rules = SCHEMES[scheme]()
         topo = build_topology(sj.plan(faces, scheme, 0).info.faces[0])
         sharp, _ = creases.initial_sharpness(topo, boundary="edge_only")
-        for level in range(args.levels):
+        for level in range(args.levels - 1):
             step = rules.refine(topo, sharp, level)
             topo = step.child_topology()
             sharp = step.child_sharpness(topo, sharp.method)
-        last = sj.plan(faces, scheme, args.levels).info.faces[-1]
-        masks = median_time(lambda: limit_rules.limit_masks(rules, build_topology(last), sharp, args.levels),
-                            args.repeats)
+        step = rules.refine(topo, sharp, args.levels - 1)
+        if hasattr(limit_rules, "child_limit_masks"):  # a fresh copy: no rings cached from the last repeat
+            masks = median_time(lambda: limit_rules.child_limit_masks(rules, dataclasses.replace(topo), sharp, step,
+                                                                       args.levels - 1), args.repeats)
+        else:
+            last = build_topology(step.faces)
+            last_sharp = step.child_sharpness(last, sharp.method)
+            masks = median_time(lambda: limit_rules.limit_masks(rules, build_topology(step.faces), last_sharp,
+                                                                args.levels), args.repeats)
         print(f"| {scheme} | {len(faces)} | {plain:.3f} | {limit:.3f} | {100 * (limit / plain - 1):+.0f}% | {masks:.3f} |")
     return 0
 

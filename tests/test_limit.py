@@ -416,10 +416,14 @@ def test_tangent_masks_are_built_once(monkeypatch):
     import subdiv_jax.limit as limit_module
 
     built, packed = [], []
-    real_masks, real_pack = limit_module.limit_masks, limit_module.LimitStencils.from_masks.__func__
-    monkeypatch.setattr(limit_module, "limit_masks", lambda *a, **k: built.append(1) or real_masks(*a, **k))
-    monkeypatch.setattr(limit_module.LimitStencils, "from_masks",
-                        classmethod(lambda cls, *a, **k: packed.append(1) or real_pack(cls, *a, **k)))
+    # Masks of a level, or of the child level of a step (the plan's last level); packed now or on threads.
+    for name in ("limit_masks", "child_limit_masks"):
+        real = getattr(limit_module, name)
+        monkeypatch.setattr(limit_module, name, lambda *a, real=real, **k: built.append(1) or real(*a, **k))
+    for name in ("from_masks", "from_masks_async"):
+        real = getattr(limit_module.LimitStencils, name).__func__
+        monkeypatch.setattr(limit_module.LimitStencils, name,
+                            classmethod(lambda cls, *a, real=real, **k: packed.append(1) or real(cls, *a, **k)))
     v, f = perturbed("tetrahedron")
     p = sj.plan(f, "loop", 2, tangents=True)
     assert (len(built), len(packed)) == (1, 1)
