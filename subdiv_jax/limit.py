@@ -71,7 +71,10 @@ Interpolating schemes: their vertices lie on the limit surface, so the limit map
 why (see :data:`INTERPOLATING`, from the schemes' ``INTERPOLATING`` trait). Other schemes have no
 limit masks here: ``limit=True`` raises :class:`OptionError`. A scheme class gives its masks with
 its method ``limit_masks(topo, sharp, level) -> LimitMasks`` (Loop and Catmull-Clark call
-:func:`loop_masks` and :func:`catmark_masks`).
+:func:`loop_masks` and :func:`catmark_masks`), and those of the level after a step with
+``child_limit_masks(topo, sharp, step, level)``, which a plan uses for its last level: Loop and
+Catmull-Clark read that level's rings from ``topo`` (:mod:`subdiv_jax.rings`), so the last
+level's topology is never built.
 """
 
 from __future__ import annotations
