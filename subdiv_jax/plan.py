@@ -462,6 +462,7 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
     host_levels = []
     pending = []
     masks = limit or tangents
+    limit_masks = limit_rules.limit_masks(rules, topo, sharp, 0) if masks and levels == 0 else None
     for level in range(levels):
         step = rules.refine(topo, sharp, level)
         n_child = step.faces.n_vertices
@@ -481,12 +482,14 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
         if evaluation == "levels":
             pending.append(packed_level(base, terms, dtype, packer))
         all_faces.append(step.faces)
-        if level + 1 < levels or masks:  # the last level's topology only for its limit masks
+        if level + 1 < levels:
             child = step.child_topology()
             sharp = step.child_sharpness(child, sharp.method)
             if tags is not None:
                 tags = crease_rules.child_edge_tags(topo, tags, child)
             topo = child
+        elif masks:  # the last level's masks, read from this level (its topology is never built)
+            limit_masks = limit_rules.child_limit_masks(rules, topo, sharp, step, level)
     info = PlanInfo(
         scheme=prep.scheme,
         levels=levels,
@@ -499,16 +502,18 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
         evaluation=evaluation,
         dtype=dtype,
         tags={k: None if v is None else np.asarray(v) for k, v in prep.tags.items()},
-        limit=limit_rules.limit_masks(rules, topo, sharp, levels) if masks else None,
+        limit=limit_masks,
     )
-    limit_maps = limit_rules.LimitStencils.from_masks(info.limit, dtype, position=limit) if masks else None
+    made_limit = (limit_rules.LimitStencils.from_masks_async(info.limit, packer, dtype, position=limit) if masks
+                  else lambda: None)
     face_levels = tuple(on_device(f.as_array(), np.int32) for f in all_faces)
     counts = on_device([(f.n_vertices, f.n_faces) for f in all_faces], np.int32)
     if evaluation == "factorised" and host_levels:
         composed = Stencil.factorised([b for b, _ in host_levels], dtype=dtype)
         return Plan(level_maps=(), composed=composed, params={}, face_levels=face_levels, counts=counts, info=info,
-                    limit_maps=limit_maps)
+                    limit_maps=made_limit())
     maps = tuple(made() for made in pending)
+    limit_maps = made_limit()
     params = {name: on_device(table, dtype) for name, table in parameters.items()}
     bounds = {}
     if "crease_sharpness" in parameters:
