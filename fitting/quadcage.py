@@ -76,12 +76,18 @@ def quad_cage(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarray]
 
 def trial_energy(vertices, faces, cage_vertices, cage_faces) -> float:
     """The fit energy of a Catmull-Clark cage after two outer iterations at two levels, against
-    :data:`TRIAL_SAMPLES` samples of the mesh ``(vertices, faces)``."""
+    :data:`TRIAL_SAMPLES` samples of the mesh ``(vertices, faces)`` (infinite where the fit fails)."""
+    from subdiv_jax.errors import SubdivError
+
     from .fit import fit
     from .targets import from_mesh
 
     target = from_mesh(vertices, faces, samples=TRIAL_SAMPLES, seed=0)
-    result = fit(target, cage_vertices, cage_faces, "catmull_clark", 2, max_iterations=2, tol=0.0, measure_result=False)
+    try:
+        result = fit(target, cage_vertices, cage_faces, "catmull_clark", 2, max_iterations=2, tol=0.0,
+                     measure_result=False)
+    except SubdivError:  # a cage the fit refuses (say, a singular solve) loses the trial
+        return float("inf")
     return float(result.report["energy_history"][-1])
 
 

@@ -161,6 +161,19 @@ def test_quad_cage_chooses_by_a_trial_fit(scans, monkeypatch):
     assert qv is shrunk[0]  # within the margin: the field-aligned cage stays
 
 
+def test_a_failed_trial_fit_loses(scans, monkeypatch):
+    import sys
+
+    from fitting.errors import SolverError
+
+    def fails(*a, **k):
+        raise SolverError("the direct solve failed: its normal equations are singular")
+
+    monkeypatch.setattr(sys.modules["fitting.fit"], "fit", fails)
+    v, f = scans["spot"]
+    assert quadcage.trial_energy(v, f, *quadcage.paired_cage(v, f, 100)) == float("inf")
+
+
 def test_quad_cage_of_a_point_cloud():
     rng = np.random.default_rng(0)
     p = rng.normal(size=(3000, 3)) * [1.0, 0.6, 0.4]
