@@ -402,18 +402,23 @@ def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
     assert float(energy(x)) < 0.05 * float(energy(x0))
 
 
-def test_cholmod_and_superlu_give_the_same_solution(truth, monkeypatch):
-    """Both factorisations of :func:`direct.spd_solve` (CHOLMOD where CVXOPT is installed, as
-    in the test extra; SuperLU otherwise) solve a fit's normal equations alike, in either
-    order; a matrix CHOLMOD finds indefinite goes to SuperLU, a singular one is a SolverError."""
-    assert direct.factorisation() == "cholmod"  # the test extra installs cvxopt
+def _l2_system(truth):
+    """``(problem, x0, correspondences, row weights)`` of one plain (L2) outer iteration."""
     problem = _direct_problem(truth)
     loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=1.0, s2t_point_weight=0.0, fairness=1e-4,
                               fairness_of="displacement", robust="l2", robust_scale=None, max_iterations=1,
                               tol=0.0, search="exact", candidates=None)
     x0 = _perturbed(0.08)
     c = solve.correspondences(problem, x0, "exact", None)
-    weights = solve.row_weights(problem, x0, c, loop)
+    return problem, x0, c, solve.row_weights(problem, x0, c, loop)
+
+
+def test_cholmod_and_superlu_give_the_same_solution(truth, monkeypatch):
+    """Both factorisations of :func:`direct.spd_solve` (CHOLMOD where CVXOPT is installed, as
+    in the test extra; SuperLU otherwise) solve a fit's normal equations alike, in either
+    order; a matrix CHOLMOD finds indefinite goes to SuperLU, a singular one is a SolverError."""
+    assert direct.factorisation() == "cholmod"  # the test extra installs cvxopt
+    problem, x0, c, weights = _l2_system(truth)
     by_cholmod = direct.DirectSolver(problem).minimiser(c, weights)
     monkeypatch.setattr(direct, "factorisation", lambda: "superlu")
     by_superlu = direct.DirectSolver(problem).minimiser(c, weights)
@@ -435,13 +440,7 @@ def test_cholmod_and_superlu_give_the_same_solution(truth, monkeypatch):
 def test_metis_order_solves_the_same_system(truth, monkeypatch):
     """The large systems' METIS order (:class:`direct.FillOrder`, forced on a small one here)
     gives the minimum-degree order's solution, and keeps the order it found for later matrices."""
-    problem = _direct_problem(truth)
-    loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=1.0, s2t_point_weight=0.0, fairness=1e-4,
-                              fairness_of="displacement", robust="l2", robust_scale=None, max_iterations=1,
-                              tol=0.0, search="exact", candidates=None)
-    x0 = _perturbed(0.08)
-    c = solve.correspondences(problem, x0, "exact", None)
-    weights = solve.row_weights(problem, x0, c, loop)
+    problem, x0, c, weights = _l2_system(truth)
     by_degree = direct.DirectSolver(problem)
     x = by_degree.minimiser(c, weights)
     monkeypatch.setattr(direct, "METIS_FROM", 0)
