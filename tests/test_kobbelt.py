@@ -431,7 +431,8 @@ def test_gradient_with_respect_to_tension_matches_central_differences(name):
         g = float(jax.grad(loss)(jnp.array([w]))[0])
         assert abs(fd) > 1e-2
         assert g == pytest.approx(fd, rel=1e-7, abs=1e-9)
-    check_grads(loss, (jnp.array([0.07]),), order=2, modes=["rev"])
+    # second derivatives through the rational basis once (the central differences check the first)
+    check_grads(loss, (jnp.array([0.07]),), order=2 if name == "creased_disk5" else 1, modes=["rev"])
 
 
 def test_learnable_tension_through_files_pickles_and_stacks(tmp_path):
