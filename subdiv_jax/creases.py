@@ -328,8 +328,8 @@ def sharpness_terms(refine, topo: Topology, sharp: Sharpness, tags: np.ndarray, 
         return [], base
     step = 0.5 * float((1.0 - sharp.edge[fading]).min())
     nudged = Sharpness(vertex=sharp.vertex, edge=np.where(fading, sharp.edge + step, sharp.edge), method=sharp.method)
-    other = refine(nudged)
-    d = ((sp.csr_matrix((other.weights, (other.rows, other.cols)), shape=base.shape) - base) / step).tocsr()
+    rows, cols, weights = refine(nudged).coo()
+    d = ((sp.csr_matrix((weights, (rows, cols)), shape=base.shape) - base) / step).tocsr()
     d.data[np.abs(d.data) < 1e-12] = 0.0
     d.eliminate_zeros()
     n_v, n_e = topo.n_vertices, topo.n_edges

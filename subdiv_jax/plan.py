@@ -465,8 +465,7 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
     limit_masks = limit_rules.limit_masks(rules, topo, sharp, 0) if masks and levels == 0 else None
     for level in range(levels):
         step = rules.refine(topo, sharp, level)
-        n_child = step.faces.n_vertices
-        base = csr(step.rows, step.cols, step.weights, (n_child, topo.n_vertices))
+        base = step.level_matrix(topo.n_vertices)
         terms = []
         for term in step.terms:
             n = int(term.index.shape[0])

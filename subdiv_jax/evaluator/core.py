@@ -12,7 +12,7 @@ import scipy.sparse as sp
 from jaxtyping import Array, Float
 
 from ..errors import OptionError, ParameterError, VertexCountError
-from ..patches import PatchSource, QuadPatches, TrianglePatches, coo_to_csr
+from ..patches import PatchSource, QuadPatches, TrianglePatches
 from ..prepared import Prepared, prepare
 from ..ptex import SCHEMES as PATCH_SCHEMES
 from ..ptex import ptex_offsets, quad_ptex
@@ -60,7 +60,7 @@ class Evaluator:
         cage_map = sp.identity(base.n_vertices, format="csr")
         for level in range(self.isolation_levels):
             step = self._rules.refine(topo, sharp, level)
-            m = coo_to_csr(step.rows, step.cols, step.weights, (step.faces.n_vertices, topo.n_vertices))
+            m = step.level_matrix(topo.n_vertices)
             cage_map = (m @ cage_map).tocsr()
             child = step.child_topology()
             sharp = step.child_sharpness(child, sharp.method)

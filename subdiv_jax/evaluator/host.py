@@ -189,7 +189,7 @@ def refine_around(ev, src: PatchSource, face: np.ndarray, t: np.ndarray, uv: np.
     except TypeError:
         usharp = crease_rules.Sharpness(vertex=src.sharp.vertex[src_v], edge=edge_s)
     step = ev._rules.refine(ut, usharp, 0)
-    m = coo_to_csr(step.rows, step.cols, step.weights, (step.faces.n_vertices, ut.n_vertices))
+    m = step.level_matrix(ut.n_vertices)
     child = step.child_topology()
     csharp = step.child_sharpness(child, method)
     cage_map = (m @ src.cage_map[src_v]).tocsr()

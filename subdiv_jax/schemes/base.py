@@ -16,8 +16,10 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..creases import Sharpness
+from ..level_maps import csr
 from ..mesh import Faces
 from ..topology import Topology, build_topology
 
@@ -47,13 +49,16 @@ class LevelRules:
 
     Attributes:
         faces: the child faces.
-        rows, cols, weights: COO of the level map ``[n_child, n_parent]``.
+        rows, cols, weights: COO of the level map ``[n_child, n_parent]`` (``None`` where the
+            scheme gives ``matrix``).
         child_vertex_sharpness: ``[n_child]`` vertex sharpness of the child level.
         child_edge_sharpness: the child's edge sharpness, given the child topology.
         terms: learnable-parameter terms (empty unless the scheme has learnable parameters).
         child_edges: a function giving ``(he_edge, edges)`` of the child when the split knows
             them (saves the sort in :func:`~subdiv_jax.topology.build_topology`), else ``None``;
             called only when the child's topology is needed.
+        matrix: the level map as a canonical CSR matrix, for a scheme that builds it directly
+            (saves the COO sort); see :meth:`level_matrix` and :meth:`coo`.
     """
 
     faces: Faces
@@ -64,6 +69,21 @@ class LevelRules:
     child_edge_sharpness: Callable[[Topology], np.ndarray]
     terms: tuple[ParameterTerm, ...] = field(default=())
     child_edges: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
+    matrix: sp.csr_matrix | None = None
+
+    def level_matrix(self, n_parent: int) -> sp.csr_matrix:
+        """The level map ``[n_child, n_parent]`` as a canonical CSR matrix (duplicates summed,
+        zeros dropped)."""
+        if self.matrix is not None:
+            return self.matrix
+        return csr(self.rows, self.cols, self.weights, (self.faces.n_vertices, n_parent))
+
+    def coo(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(rows, cols, weights)`` of the level map (read from ``matrix`` where given)."""
+        if self.matrix is None:
+            return self.rows, self.cols, self.weights
+        m = self.matrix
+        return np.repeat(np.arange(m.shape[0]), np.diff(m.indptr)), m.indices, m.data
 
     def child_topology(self) -> Topology:
         """The topology of the child faces (from the known child edges when there are some)."""

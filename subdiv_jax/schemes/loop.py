@@ -17,6 +17,7 @@ OpenSubdiv's Loop scheme):
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from .. import creases
 from .. import rings as ring_data
@@ -26,6 +27,8 @@ from ..topology import Topology
 from .base import LevelRules, ParameterTerm, Scheme
 
 ARITY = (3,)
+#: The 1-to-4 split's child corners, as positions in a face's ``(a, b, c, ab, bc, ca)``.
+_SPLIT = np.array([0, 3, 5, 1, 4, 3, 2, 5, 4, 3, 4, 5])
 
 
 def beta_table(beta, max_valence: int) -> np.ndarray:
@@ -66,19 +69,9 @@ def beta_table(beta, max_valence: int) -> np.ndarray:
 def child_faces(topo: Topology) -> Faces:
     """The 1-to-4 split of a triangle mesh (see the module docstring for the order)."""
     v = topo.n_vertices
-    corners = topo.faces.corners.reshape(-1, 3)
-    e = v + topo.he_edge.reshape(-1, 3)  # edges (a b), (b c), (c a)
-    a, b, c = corners.T
-    ab, bc, ca = e.T
-    kids = np.stack(
-        [
-            np.stack([a, ab, ca], 1),
-            np.stack([b, bc, ab], 1),
-            np.stack([c, ca, bc], 1),
-            np.stack([ab, bc, ca], 1),
-        ],
-        axis=1,
-    ).reshape(-1)
+    # Per face (a, b, c, ab, bc, ca), the edges (a b), (b c), (c a) numbered V + e.
+    six = np.concatenate([topo.faces.corners.reshape(-1, 3), v + topo.he_edge.reshape(-1, 3)], axis=1)
+    kids = six[:, _SPLIT].reshape(-1)
     n_f = 4 * topo.n_faces
     return Faces(corners=kids, offsets=np.arange(0, 3 * n_f + 1, 3), n_vertices=v + topo.n_edges)
 
@@ -215,13 +208,10 @@ class Loop(Scheme):
         p = creases.edge_crease_fraction(topo, sharp)
         he = topo.edge_he
         opp = np.where(he >= 0, topo.he_dst[topo.he_next[np.maximum(he, 0)]], -1)
-        e_rows = np.repeat(n_v + np.arange(n_e), 4)
-        e_cols = np.concatenate([topo.edges, opp], axis=1).reshape(-1)
         end_w = 0.5 * p + 0.375 * (1 - p)
         opp_w = 0.125 * (1 - p)
-        e_w = np.stack([end_w, end_w, opp_w, opp_w], axis=1).reshape(-1)
-        keep = e_cols >= 0
-        e_rows, e_cols, e_w = e_rows[keep], e_cols[keep], e_w[keep]
+        e_cols = np.concatenate([topo.edges, opp], axis=1)
+        e_w = np.stack([end_w, end_w, opp_w, opp_w], axis=1)
 
         # Vertex points.
         masks = creases.vertex_masks(topo, sharp)
@@ -248,12 +238,42 @@ class Loop(Scheme):
             nbr = masks.smooth[pair_v] * b[pair_v] + masks.neighbor
         return LevelRules(
             faces=child_faces(topo),
-            rows=np.concatenate([np.arange(n_v), pair_v, e_rows]),
-            cols=np.concatenate([np.arange(n_v), other, e_cols]),
-            weights=np.concatenate([center, nbr, e_w]),
+            rows=None,
+            cols=None,
+            weights=None,
+            matrix=_level_matrix(pair_v, other, center, nbr, e_cols, e_w),
             child_vertex_sharpness=creases.child_vertex_sharpness(sharp.vertex, n_e),
             child_edge_sharpness=lambda child: creases.child_edge_sharpness(topo, sharp, child),
             terms=terms,
             child_edges=lambda: child_edges(topo),
         )
+
+
+def _level_matrix(pair_v, other, center, nbr, e_cols, e_w) -> sp.csr_matrix:
+    """The level map as canonical CSR, built row by row (no COO sort): vertex row ``v`` is ``v``
+    (weight ``center [V]``) and its ``other [2E]`` neighbours (``nbr``, over the vertex-edge pairs,
+    whose neighbours come in increasing order), edge row ``V + e`` the ``e_cols [E, 4]`` (``-1``:
+    none) with ``e_w [E, 4]``."""
+    n_v, n_p = len(center), len(other)
+    after = other > pair_v  # neighbours after the vertex itself in its sorted row
+    before = np.bincount(pair_v[~after], minlength=n_v)
+    offsets = np.arange(n_v + 1) + np.concatenate([[0], np.cumsum(np.bincount(pair_v, minlength=n_v))])
+    cols = np.empty(n_v + n_p, dtype=np.int64)
+    w = np.empty(n_v + n_p)
+    at_center = offsets[:-1] + before
+    at_pair = np.arange(n_p) + pair_v + after
+    cols[at_center], w[at_center] = np.arange(n_v), center
+    cols[at_pair], w[at_pair] = other, nbr
+    keep = e_cols >= 0
+    if keep.all():
+        e_ptr, e_cols, e_w = np.arange(4, 4 * len(e_cols) + 1, 4), e_cols.reshape(-1), e_w.reshape(-1)
+    else:
+        e_ptr, e_cols, e_w = np.cumsum(keep.sum(axis=1)), e_cols[keep], e_w[keep]
+    m = sp.csr_matrix((np.concatenate([w, e_w]), np.concatenate([cols, e_cols]),
+                       np.concatenate([offsets, offsets[-1] + e_ptr])), shape=(n_v + len(e_ptr), n_v))
+    m.sum_duplicates()
+    m.eliminate_zeros()
+    return m
+
+
 SCHEMES = (Loop,)
