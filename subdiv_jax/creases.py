@@ -219,6 +219,10 @@ def vertex_masks(topo: Topology, sharp: Sharpness) -> VertexMasks:
     """Per-vertex mix of smooth, crease and corner masks for the vertex points of one level."""
     offsets, pair_edge, _ = topo.vertex_edges
     n_v = topo.n_vertices
+    if not (sharp.edge.any() or sharp.vertex.any()):
+        # No sharp features: smooth masks, and corners at unreferenced vertices (their own row).
+        corner = (topo.valence == 0).astype(np.float64)
+        return VertexMasks(smooth=1.0 - corner, center=corner, neighbor=np.zeros(len(pair_edge)))
     vertex_of = np.repeat(np.arange(n_v), np.diff(offsets))
     es_p = sharp.edge[pair_edge]
     vs_p = sharp.vertex

@@ -9,6 +9,7 @@ plus per-face offsets (CSR), the layout every topology routine works on.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -51,6 +52,10 @@ class Faces:
 
     def uniform_arity(self) -> int | None:
         """The common face size, or ``None`` for mixed polygons."""
+        return self._arity
+
+    @cached_property
+    def _arity(self) -> int | None:
         sizes = self.sizes
         return int(sizes[0]) if sizes.size and np.all(sizes == sizes[0]) else None
 

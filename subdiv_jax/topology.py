@@ -199,6 +199,18 @@ def counting_sort(keys: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray
     return grouped.indptr.astype(np.int64), grouped.indices.astype(np.int64)
 
 
+def _edge_half_edges(he_edge: np.ndarray, n_edges: int, two: np.ndarray) -> np.ndarray:
+    """``[E, 2]`` the half-edges of each edge (of one or two, ``two [E]``), in increasing order,
+    ``-1`` where missing, without a sort: one of them by a scatter, the other from their sum."""
+    h = np.arange(len(he_edge), dtype=np.int64)
+    some = np.full(n_edges, -1, dtype=np.int64)
+    some[he_edge] = h  # one of the edge's half-edges (whichever the scatter keeps)
+    total = np.bincount(he_edge, weights=h, minlength=n_edges).astype(np.int64)  # exact below 2**53
+    rest = np.where(two, total - some, -1)
+    lo, hi = np.minimum(some, rest), np.maximum(some, rest)
+    return np.stack([np.where(two, lo, some), np.where(two, hi, -1)], axis=1)
+
+
 def _list_rank(pred: np.ndarray) -> np.ndarray:
     """Distance of every node to the head of its linked list (``pred < 0`` at heads)."""
     rank = (pred >= 0).astype(np.int64)
@@ -254,8 +266,8 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
     else:
         he_edge, edge_list = edges
         n_edges = len(edge_list)
-        starts, order = counting_sort(he_edge, n_edges)
-        n_faces_e = np.diff(starts)
+        n_faces_e = np.bincount(he_edge, minlength=n_edges)
+        order = None
     edges = edge_list
     if np.any(n_faces_e > 2):
         e = int(np.nonzero(n_faces_e > 2)[0][0])
@@ -264,11 +276,14 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
             f"edge ({int(edges[e, 0])}, {int(edges[e, 1])}) is shared by {int(n_faces_e[e])} faces "
             f"{fs}; an edge may have at most two ({int((n_faces_e > 2).sum())} such edges)"
         )
-    starts = np.concatenate([[0], np.cumsum(n_faces_e)[:-1]])
-    edge_he = np.full((n_edges, 2), -1, dtype=np.int64)
-    edge_he[:, 0] = order[starts]
     two = n_faces_e == 2
-    edge_he[two, 1] = order[starts[two] + 1]
+    if order is None:
+        edge_he = _edge_half_edges(he_edge, n_edges, two)
+    else:
+        starts = np.concatenate([[0], np.cumsum(n_faces_e)[:-1]])
+        edge_he = np.full((n_edges, 2), -1, dtype=np.int64)
+        edge_he[:, 0] = order[starts]
+        edge_he[two, 1] = order[starts[two] + 1]
     a, b = edge_he[two, 0], edge_he[two, 1]
     same = src[a] == src[b]
     if np.any(same):
