@@ -70,8 +70,10 @@ def child_faces(topo: Topology) -> Faces:
     """The 1-to-4 split of a triangle mesh (see the module docstring for the order)."""
     v = topo.n_vertices
     # Per face (a, b, c, ab, bc, ca), the edges (a b), (b c), (c a) numbered V + e.
-    six = np.concatenate([topo.faces.corners.reshape(-1, 3), v + topo.he_edge.reshape(-1, 3)], axis=1)
-    kids = six[:, _SPLIT].reshape(-1)
+    six = np.empty((topo.n_faces, 6), dtype=np.result_type(topo.faces.corners, topo.he_edge))
+    six[:, :3] = topo.faces.corners.reshape(-1, 3)
+    np.add(topo.he_edge.reshape(-1, 3), v, out=six[:, 3:])
+    kids = np.take(six, _SPLIT, axis=1).reshape(-1)
     n_f = 4 * topo.n_faces
     return Faces(corners=kids, offsets=np.arange(0, 3 * n_f + 1, 3), n_vertices=v + topo.n_edges)
 
@@ -204,18 +206,18 @@ class Loop(Scheme):
     def refine(self, topo: Topology, sharp: creases.Sharpness, level: int) -> LevelRules:
         """Stencils of one Loop level for a triangle mesh with the given sharpness."""
         n_v, n_e = topo.n_vertices, topo.n_edges
-        # Edge points: rows V + e over (u, w, opposite_0, opposite_1).
+        # Edge points: rows V + e over (u, w, opposite_0, opposite_1); the vertex opposite
+        # half-edge h (corner i of its face) is the face's corner i - 1.
         p = creases.edge_crease_fraction(topo, sharp)
         he = topo.edge_he
-        opp = np.where(he >= 0, topo.he_dst[topo.he_next[np.maximum(he, 0)]], -1)
+        opposite = topo.faces.corners.reshape(-1, 3)[:, [2, 0, 1]].reshape(-1)
+        opp = opposite[he] if topo.edge_n_faces.min(initial=2) == 2 else np.where(he >= 0, opposite[he], -1)
         end_w = 0.5 * p + 0.375 * (1 - p)
         opp_w = 0.125 * (1 - p)
-        e_cols = np.concatenate([topo.edges, opp], axis=1)
-        e_w = np.stack([end_w, end_w, opp_w, opp_w], axis=1)
 
         # Vertex points.
         masks = creases.vertex_masks(topo, sharp)
-        _, _, other = topo.vertex_edges
+        offsets, _, other = topo.vertex_edges
         valence = topo.valence
         pair_v = np.repeat(np.arange(n_v), valence)
         terms = ()
@@ -241,7 +243,7 @@ class Loop(Scheme):
             rows=None,
             cols=None,
             weights=None,
-            matrix=_level_matrix(pair_v, other, center, nbr, e_cols, e_w),
+            matrix=_level_matrix(offsets, pair_v, other, center, nbr, topo.edges, opp, end_w, opp_w),
             child_vertex_sharpness=creases.child_vertex_sharpness(sharp.vertex, n_e),
             child_edge_sharpness=lambda child: creases.child_edge_sharpness(topo, sharp, child),
             terms=terms,
@@ -249,28 +251,36 @@ class Loop(Scheme):
         )
 
 
-def _level_matrix(pair_v, other, center, nbr, e_cols, e_w) -> sp.csr_matrix:
-    """The level map as canonical CSR, built row by row (no COO sort): vertex row ``v`` is ``v``
-    (weight ``center [V]``) and its ``other [2E]`` neighbours (``nbr``, over the vertex-edge pairs,
-    whose neighbours come in increasing order), edge row ``V + e`` the ``e_cols [E, 4]`` (``-1``:
-    none) with ``e_w [E, 4]``."""
-    n_v, n_p = len(center), len(other)
-    after = other > pair_v  # neighbours after the vertex itself in its sorted row
-    before = np.bincount(pair_v[~after], minlength=n_v)
-    offsets = np.arange(n_v + 1) + np.concatenate([[0], np.cumsum(np.bincount(pair_v, minlength=n_v))])
-    cols = np.empty(n_v + n_p, dtype=np.int64)
-    w = np.empty(n_v + n_p)
-    at_center = offsets[:-1] + before
+def _level_matrix(offsets, pair_v, other, center, nbr, edges, opp, end_w, opp_w) -> sp.csr_matrix:
+    """The level map as canonical CSR, written row by row (no COO sort). Vertex row ``v``: ``v``
+    itself (weight ``center [V]``) among its neighbours ``other [2E]`` (``nbr``, over the
+    vertex-edge pairs ``offsets [V + 1]``, ``pair_v [2E]``, whose neighbours come in increasing
+    order). Edge row ``V + e``: ``edges [E, 2]`` (weight ``end_w [E]``) and ``opp [E, 2]``
+    (``opp_w``; ``-1``: no face)."""
+    n_v, n_p, n_e = len(center), len(other), len(edges)
+    n_vertex_rows = n_v + n_p
+    kind = np.int32 if n_vertex_rows + 4 * n_e < 2**31 else np.int64
+    after = other > pair_v  # neighbours after the vertex itself in its row
+    at_center = offsets[:-1] + np.arange(n_v) + np.bincount(pair_v[~after], minlength=n_v)
     at_pair = np.arange(n_p) + pair_v + after
+    closed = opp.min(initial=0) >= 0
+    nnz = n_vertex_rows + (4 * n_e if closed else int((opp >= 0).sum()) + 2 * n_e)
+    cols = np.empty(nnz, dtype=kind)
+    w = np.empty(nnz)
     cols[at_center], w[at_center] = np.arange(n_v), center
     cols[at_pair], w[at_pair] = other, nbr
-    keep = e_cols >= 0
-    if keep.all():
-        e_ptr, e_cols, e_w = np.arange(4, 4 * len(e_cols) + 1, 4), e_cols.reshape(-1), e_w.reshape(-1)
+    if closed:
+        e_cols, e_w = cols[n_vertex_rows:].reshape(n_e, 4), w[n_vertex_rows:].reshape(n_e, 4)
+        e_cols[:, :2], e_cols[:, 2:] = edges, opp
+        e_w[:, :2], e_w[:, 2:] = end_w[:, None], opp_w[:, None]
+        e_ptr = np.arange(4, 4 * n_e + 1, 4)
     else:
-        e_ptr, e_cols, e_w = np.cumsum(keep.sum(axis=1)), e_cols[keep], e_w[keep]
-    m = sp.csr_matrix((np.concatenate([w, e_w]), np.concatenate([cols, e_cols]),
-                       np.concatenate([offsets, offsets[-1] + e_ptr])), shape=(n_v + len(e_ptr), n_v))
+        keep = np.concatenate([np.ones((n_e, 2), dtype=bool), opp >= 0], axis=1)
+        cols[n_vertex_rows:] = np.concatenate([edges, opp], axis=1)[keep]
+        w[n_vertex_rows:] = np.stack([end_w, end_w, opp_w, opp_w], axis=1)[keep]
+        e_ptr = np.cumsum(keep.sum(axis=1))
+    indptr = np.concatenate([offsets + np.arange(n_v + 1), n_vertex_rows + e_ptr]).astype(kind)
+    m = sp.csr_matrix((w, cols, indptr), shape=(n_v + n_e, n_v))
     m.sum_duplicates()
     m.eliminate_zeros()
     return m
