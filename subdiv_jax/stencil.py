@@ -173,8 +173,8 @@ class Stencil(eqx.Module):
         to :data:`WIDTHS`."""
         csr = _canonical(matrix)
         dtype = weight_dtype(dtype)
-        forward = executor.submit(lambda: _pack(csr, layout(csr, bucket=bucket)))
-        backward = executor.submit(lambda: (lambda t: _pack(t, layout(t, bucket=bucket)))(csr.T.tocsr()))
+        forward = executor.submit(lambda: _pack(csr, layout(csr, bucket=bucket), dtype))
+        backward = executor.submit(lambda: (lambda t: _pack(t, layout(t, bucket=bucket), dtype))(csr.T.tocsr()))
         shape = csr.shape
         return lambda: cls(
             (_device_table(forward.result(), shape, dtype),),
@@ -232,7 +232,7 @@ def _table_to_scipy(t: Table) -> sp.csr_matrix:
 
 def _table(csr: sp.csr_matrix, dtype, shape: tuple[int, int] | None = None) -> Table:
     """Pack CSR rows into a padded table of data-chosen (or given) width plus overflow entries."""
-    return _device_table(_pack(csr, shape), csr.shape, dtype)
+    return _device_table(_pack(csr, shape, weight_dtype(dtype)), csr.shape, dtype)
 
 
 def _device_table(packed: tuple[np.ndarray, ...], shape: tuple[int, int], dtype) -> Table:
@@ -264,14 +264,15 @@ def layout(csr: sp.csr_matrix, *, bucket: bool = False) -> tuple[int, int]:
 WIDTHS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128)
 
 
-def _pack(csr: sp.csr_matrix, shape: tuple[int, int] | None = None) -> tuple[np.ndarray, ...]:
+def _pack(csr: sp.csr_matrix, shape: tuple[int, int] | None = None, dtype=np.float64) -> tuple[np.ndarray, ...]:
     """Host arrays ``(index, weight, tail_row, tail_col, tail_weight)`` of a table (numpy only),
-    of the data's own :func:`layout` or the given ``(width, tail)`` (a tail long enough)."""
+    of the data's own :func:`layout` or the given ``(width, tail)`` (a tail long enough); the
+    weights rounded to ``dtype``."""
     n_rows, n_cols = csr.shape
     counts = np.diff(csr.indptr)
     width, tail = layout(csr) if shape is None else shape
     index = np.full((n_rows, width), n_cols, dtype=np.int32)
-    weight = np.zeros((n_rows, width), dtype=np.float64)
+    weight = np.zeros((n_rows, width), dtype=dtype)
     # Entries past ``width`` in their row go to the overflow list (a ragged range per long row).
     long_rows = np.nonzero(counts > width)[0]
     lens = counts[long_rows] - width

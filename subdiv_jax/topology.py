@@ -238,8 +238,10 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
     k = faces.uniform_arity()
     if k is not None:
         corner = np.arange(len(src), dtype=np.int64).reshape(-1, k)
-        nxt = np.roll(corner, -1, axis=1).reshape(-1)
-        prv = np.roll(corner, 1, axis=1).reshape(-1)
+        step = np.ones(k, dtype=np.int64)
+        step[-1] = 1 - k  # the last corner's next is the first
+        nxt = (corner + step).reshape(-1)
+        prv = (corner - np.roll(step, 1)).reshape(-1)
         face = np.repeat(np.arange(faces.n_faces, dtype=np.int64), k)
     else:
         sizes = faces.sizes
