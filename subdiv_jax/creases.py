@@ -186,6 +186,8 @@ def child_edge_sharpness(parent: Topology, sharp: Sharpness, child: Topology) ->
     """Sharpness of the child edges of a primal split whose child vertices are the parent's
     ``V`` vertices followed by one per parent edge: a child edge ``(u, V + e)`` is the half of
     edge ``e`` at ``u``; every other child edge lies inside a face and is smooth."""
+    if not sharp.edge.any():
+        return np.zeros(child.n_edges)
     u, w = child.edges[:, 0], child.edges[:, 1]
     v, e = parent.n_vertices, parent.n_edges
     half = (u < v) & (w >= v) & (w < v + e)

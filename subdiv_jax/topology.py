@@ -82,19 +82,17 @@ class Topology:
         """``[E, 2]`` position in ``vertex_edges`` of each edge at its ends ``edges[:, 0]``, ``[:, 1]``."""
         offsets, pair_edge, _ = self.vertex_edges
         vertex_of = np.repeat(np.arange(self.n_vertices), np.diff(offsets))
-        out = np.empty((self.n_edges, 2), dtype=np.int64)
-        side = (vertex_of != self.edges[pair_edge, 0]).astype(np.int64)
-        out[pair_edge, side] = np.arange(len(pair_edge))
-        return out
+        out = np.empty(2 * self.n_edges, dtype=np.int64)
+        out[2 * pair_edge + (vertex_of != self.edges[pair_edge, 0])] = np.arange(len(pair_edge))
+        return out.reshape(-1, 2)
 
     @cached_property
     def he_end_pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """``([H], [H])`` position in ``vertex_edges`` of each half-edge's edge at its source and
         at its destination."""
-        ends = self.edge_end_pairs[self.he_edge]
-        at_second = (self.he_src != self.edges[self.he_edge, 0]).astype(np.int64)
-        rows = np.arange(len(at_second))
-        return ends[rows, at_second], ends[rows, 1 - at_second]
+        ends = self.edge_end_pairs.reshape(-1)
+        at_first = 2 * self.he_edge + (self.he_src != self.edges[self.he_edge, 0])  # the source's end
+        return ends[at_first], ends[at_first ^ 1]
 
     @cached_property
     def valence(self) -> np.ndarray:
@@ -286,7 +284,7 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
         edge_he = np.full((n_edges, 2), -1, dtype=np.int64)
         edge_he[:, 0] = order[starts]
         edge_he[two, 1] = order[starts[two] + 1]
-    a, b = edge_he[two, 0], edge_he[two, 1]
+    a, b = (edge_he[:, 0], edge_he[:, 1]) if two.all() else (edge_he[two, 0], edge_he[two, 1])
     same = src[a] == src[b]
     if np.any(same):
         i = int(np.nonzero(same)[0][0])

@@ -86,8 +86,8 @@ def child_edges(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
     offsets, pair_edge, _ = topo.vertex_edges
     halves = np.stack([np.repeat(np.arange(n_v), np.diff(offsets)), n_v + pair_edge], axis=1)
     m = n_v + topo.he_edge.reshape(-1, 3)
-    inner = np.stack([m, m[:, [2, 0, 1]]], axis=-1).reshape(-1, 2)  # (m_j, m_{j-1}) per face
-    lo, hi = inner.min(axis=1), inner.max(axis=1)
+    before = m[:, [2, 0, 1]]  # the inner edges (m_j, m_{j-1}) of each face
+    lo, hi = np.minimum(m, before).reshape(-1), np.maximum(m, before).reshape(-1)
     order = np.argsort(lo * np.int64(n_v + topo.n_edges) + hi)
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
