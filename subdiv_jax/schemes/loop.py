@@ -23,7 +23,7 @@ from .. import creases
 from .. import rings as ring_data
 from ..errors import OptionError
 from ..mesh import Faces
-from ..topology import Topology
+from ..topology import Topology, counting_sort
 from .base import LevelRules, ParameterTerm, Scheme
 
 ARITY = (3,)
@@ -88,7 +88,9 @@ def child_edges(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
     m = n_v + topo.he_edge.reshape(-1, 3)
     before = m[:, [2, 0, 1]]  # the inner edges (m_j, m_{j-1}) of each face
     lo, hi = np.minimum(m, before).reshape(-1), np.maximum(m, before).reshape(-1)
-    order = np.argsort(lo * np.int64(n_v + topo.n_edges) + hi)
+    # Sorted by (lo, hi) as two stable counting sorts (the pairs are distinct): by hi, then lo.
+    by_hi = counting_sort(hi - n_v, topo.n_edges)[1]
+    order = by_hi[counting_sort(lo[by_hi] - n_v, topo.n_edges)[1]]
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     b = (len(halves) + rank).reshape(-1, 3)
