@@ -281,6 +281,9 @@ def _level_matrix(offsets, pair_v, other, center, nbr, edges, opp, end_w, opp_w)
         cols[n_vertex_rows:] = np.concatenate([edges, opp], axis=1)[keep]
         w[n_vertex_rows:] = np.stack([end_w, end_w, opp_w, opp_w], axis=1)[keep]
         e_ptr = np.cumsum(keep.sum(axis=1))
+    # The vertex rows are sorted; the edge rows are sorted in place (a view of their entries).
+    sp.csr_matrix((w[n_vertex_rows:], cols[n_vertex_rows:], np.concatenate([[0], e_ptr]).astype(kind)),
+                  shape=(n_e, n_v)).sort_indices()
     indptr = np.concatenate([offsets + np.arange(n_v + 1), n_vertex_rows + e_ptr]).astype(kind)
     m = sp.csr_matrix((w, cols, indptr), shape=(n_v + n_e, n_v))
     m.sum_duplicates()
