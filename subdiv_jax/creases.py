@@ -186,6 +186,8 @@ def child_edge_sharpness(parent: Topology, sharp: Sharpness, child: Topology) ->
     """Sharpness of the child edges of a primal split whose child vertices are the parent's
     ``V`` vertices followed by one per parent edge: a child edge ``(u, V + e)`` is the half of
     edge ``e`` at ``u``; every other child edge lies inside a face and is smooth."""
+    if not sharp.edge.any():
+        return np.zeros(child.n_edges)
     u, w = child.edges[:, 0], child.edges[:, 1]
     v, e = parent.n_vertices, parent.n_edges
     half = (u < v) & (w >= v) & (w < v + e)
@@ -219,6 +221,10 @@ def vertex_masks(topo: Topology, sharp: Sharpness) -> VertexMasks:
     """Per-vertex mix of smooth, crease and corner masks for the vertex points of one level."""
     offsets, pair_edge, _ = topo.vertex_edges
     n_v = topo.n_vertices
+    if not (sharp.edge.any() or sharp.vertex.any()):
+        # No sharp features: smooth masks, and corners at unreferenced vertices (their own row).
+        corner = (topo.valence == 0).astype(np.float64)
+        return VertexMasks(smooth=1.0 - corner, center=corner, neighbor=np.zeros(len(pair_edge)))
     vertex_of = np.repeat(np.arange(n_v), np.diff(offsets))
     es_p = sharp.edge[pair_edge]
     vs_p = sharp.vertex
@@ -328,8 +334,8 @@ def sharpness_terms(refine, topo: Topology, sharp: Sharpness, tags: np.ndarray, 
         return [], base
     step = 0.5 * float((1.0 - sharp.edge[fading]).min())
     nudged = Sharpness(vertex=sharp.vertex, edge=np.where(fading, sharp.edge + step, sharp.edge), method=sharp.method)
-    other = refine(nudged)
-    d = ((sp.csr_matrix((other.weights, (other.rows, other.cols)), shape=base.shape) - base) / step).tocsr()
+    rows, cols, weights = refine(nudged).coo()
+    d = ((sp.csr_matrix((weights, (rows, cols)), shape=base.shape) - base) / step).tocsr()
     d.data[np.abs(d.data) < 1e-12] = 0.0
     d.eliminate_zeros()
     n_v, n_e = topo.n_vertices, topo.n_edges

@@ -82,19 +82,17 @@ class Topology:
         """``[E, 2]`` position in ``vertex_edges`` of each edge at its ends ``edges[:, 0]``, ``[:, 1]``."""
         offsets, pair_edge, _ = self.vertex_edges
         vertex_of = np.repeat(np.arange(self.n_vertices), np.diff(offsets))
-        out = np.empty((self.n_edges, 2), dtype=np.int64)
-        side = (vertex_of != self.edges[pair_edge, 0]).astype(np.int64)
-        out[pair_edge, side] = np.arange(len(pair_edge))
-        return out
+        out = np.empty(2 * self.n_edges, dtype=np.int64)
+        out[2 * pair_edge + (vertex_of != self.edges[pair_edge, 0])] = np.arange(len(pair_edge))
+        return out.reshape(-1, 2)
 
     @cached_property
     def he_end_pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """``([H], [H])`` position in ``vertex_edges`` of each half-edge's edge at its source and
         at its destination."""
-        ends = self.edge_end_pairs[self.he_edge]
-        at_second = (self.he_src != self.edges[self.he_edge, 0]).astype(np.int64)
-        rows = np.arange(len(at_second))
-        return ends[rows, at_second], ends[rows, 1 - at_second]
+        ends = self.edge_end_pairs.reshape(-1)
+        at_first = 2 * self.he_edge + (self.he_src != self.edges[self.he_edge, 0])  # the source's end
+        return ends[at_first], ends[at_first ^ 1]
 
     @cached_property
     def valence(self) -> np.ndarray:
@@ -199,6 +197,18 @@ def counting_sort(keys: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray
     return grouped.indptr.astype(np.int64), grouped.indices.astype(np.int64)
 
 
+def _edge_half_edges(he_edge: np.ndarray, n_edges: int, two: np.ndarray) -> np.ndarray:
+    """``[E, 2]`` the half-edges of each edge (of one or two, ``two [E]``), in increasing order,
+    ``-1`` where missing, without a sort: one of them by a scatter, the other from their sum."""
+    h = np.arange(len(he_edge), dtype=np.int64)
+    some = np.full(n_edges, -1, dtype=np.int64)
+    some[he_edge] = h  # one of the edge's half-edges (whichever the scatter keeps)
+    total = np.bincount(he_edge, weights=h, minlength=n_edges).astype(np.int64)  # exact below 2**53
+    rest = np.where(two, total - some, -1)
+    lo, hi = np.minimum(some, rest), np.maximum(some, rest)
+    return np.stack([np.where(two, lo, some), np.where(two, hi, -1)], axis=1)
+
+
 def _list_rank(pred: np.ndarray) -> np.ndarray:
     """Distance of every node to the head of its linked list (``pred < 0`` at heads)."""
     rank = (pred >= 0).astype(np.int64)
@@ -226,8 +236,10 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
     k = faces.uniform_arity()
     if k is not None:
         corner = np.arange(len(src), dtype=np.int64).reshape(-1, k)
-        nxt = np.roll(corner, -1, axis=1).reshape(-1)
-        prv = np.roll(corner, 1, axis=1).reshape(-1)
+        step = np.ones(k, dtype=np.int64)
+        step[-1] = 1 - k  # the last corner's next is the first
+        nxt = (corner + step).reshape(-1)
+        prv = (corner - np.roll(step, 1)).reshape(-1)
         face = np.repeat(np.arange(faces.n_faces, dtype=np.int64), k)
     else:
         sizes = faces.sizes
@@ -254,8 +266,8 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
     else:
         he_edge, edge_list = edges
         n_edges = len(edge_list)
-        starts, order = counting_sort(he_edge, n_edges)
-        n_faces_e = np.diff(starts)
+        n_faces_e = np.bincount(he_edge, minlength=n_edges)
+        order = None
     edges = edge_list
     if np.any(n_faces_e > 2):
         e = int(np.nonzero(n_faces_e > 2)[0][0])
@@ -264,12 +276,15 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
             f"edge ({int(edges[e, 0])}, {int(edges[e, 1])}) is shared by {int(n_faces_e[e])} faces "
             f"{fs}; an edge may have at most two ({int((n_faces_e > 2).sum())} such edges)"
         )
-    starts = np.concatenate([[0], np.cumsum(n_faces_e)[:-1]])
-    edge_he = np.full((n_edges, 2), -1, dtype=np.int64)
-    edge_he[:, 0] = order[starts]
     two = n_faces_e == 2
-    edge_he[two, 1] = order[starts[two] + 1]
-    a, b = edge_he[two, 0], edge_he[two, 1]
+    if order is None:
+        edge_he = _edge_half_edges(he_edge, n_edges, two)
+    else:
+        starts = np.concatenate([[0], np.cumsum(n_faces_e)[:-1]])
+        edge_he = np.full((n_edges, 2), -1, dtype=np.int64)
+        edge_he[:, 0] = order[starts]
+        edge_he[two, 1] = order[starts[two] + 1]
+    a, b = (edge_he[:, 0], edge_he[:, 1]) if two.all() else (edge_he[two, 0], edge_he[two, 1])
     same = src[a] == src[b]
     if np.any(same):
         i = int(np.nonzero(same)[0][0])

@@ -17,15 +17,18 @@ OpenSubdiv's Loop scheme):
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from .. import creases
 from .. import rings as ring_data
 from ..errors import OptionError
 from ..mesh import Faces
-from ..topology import Topology
+from ..topology import Topology, counting_sort
 from .base import LevelRules, ParameterTerm, Scheme
 
 ARITY = (3,)
+#: The 1-to-4 split's child corners, as positions in a face's ``(a, b, c, ab, bc, ca)``.
+_SPLIT = np.array([0, 3, 5, 1, 4, 3, 2, 5, 4, 3, 4, 5])
 
 
 def beta_table(beta, max_valence: int) -> np.ndarray:
@@ -66,19 +69,11 @@ def beta_table(beta, max_valence: int) -> np.ndarray:
 def child_faces(topo: Topology) -> Faces:
     """The 1-to-4 split of a triangle mesh (see the module docstring for the order)."""
     v = topo.n_vertices
-    corners = topo.faces.corners.reshape(-1, 3)
-    e = v + topo.he_edge.reshape(-1, 3)  # edges (a b), (b c), (c a)
-    a, b, c = corners.T
-    ab, bc, ca = e.T
-    kids = np.stack(
-        [
-            np.stack([a, ab, ca], 1),
-            np.stack([b, bc, ab], 1),
-            np.stack([c, ca, bc], 1),
-            np.stack([ab, bc, ca], 1),
-        ],
-        axis=1,
-    ).reshape(-1)
+    # Per face (a, b, c, ab, bc, ca), the edges (a b), (b c), (c a) numbered V + e.
+    six = np.empty((topo.n_faces, 6), dtype=np.result_type(topo.faces.corners, topo.he_edge))
+    six[:, :3] = topo.faces.corners.reshape(-1, 3)
+    np.add(topo.he_edge.reshape(-1, 3), v, out=six[:, 3:])
+    kids = np.take(six, _SPLIT, axis=1).reshape(-1)
     n_f = 4 * topo.n_faces
     return Faces(corners=kids, offsets=np.arange(0, 3 * n_f + 1, 3), n_vertices=v + topo.n_edges)
 
@@ -91,9 +86,11 @@ def child_edges(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
     offsets, pair_edge, _ = topo.vertex_edges
     halves = np.stack([np.repeat(np.arange(n_v), np.diff(offsets)), n_v + pair_edge], axis=1)
     m = n_v + topo.he_edge.reshape(-1, 3)
-    inner = np.stack([m, m[:, [2, 0, 1]]], axis=-1).reshape(-1, 2)  # (m_j, m_{j-1}) per face
-    lo, hi = inner.min(axis=1), inner.max(axis=1)
-    order = np.argsort(lo * np.int64(n_v + topo.n_edges) + hi)
+    before = m[:, [2, 0, 1]]  # the inner edges (m_j, m_{j-1}) of each face
+    lo, hi = np.minimum(m, before).reshape(-1), np.maximum(m, before).reshape(-1)
+    # Sorted by (lo, hi) as two stable counting sorts (the pairs are distinct): by hi, then lo.
+    by_hi = counting_sort(hi - n_v, topo.n_edges)[1]
+    order = by_hi[counting_sort(lo[by_hi] - n_v, topo.n_edges)[1]]
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     b = (len(halves) + rank).reshape(-1, 3)
@@ -211,21 +208,18 @@ class Loop(Scheme):
     def refine(self, topo: Topology, sharp: creases.Sharpness, level: int) -> LevelRules:
         """Stencils of one Loop level for a triangle mesh with the given sharpness."""
         n_v, n_e = topo.n_vertices, topo.n_edges
-        # Edge points: rows V + e over (u, w, opposite_0, opposite_1).
+        # Edge points: rows V + e over (u, w, opposite_0, opposite_1); the vertex opposite
+        # half-edge h (corner i of its face) is the face's corner i - 1.
         p = creases.edge_crease_fraction(topo, sharp)
         he = topo.edge_he
-        opp = np.where(he >= 0, topo.he_dst[topo.he_next[np.maximum(he, 0)]], -1)
-        e_rows = np.repeat(n_v + np.arange(n_e), 4)
-        e_cols = np.concatenate([topo.edges, opp], axis=1).reshape(-1)
+        opposite = topo.faces.corners.reshape(-1, 3)[:, [2, 0, 1]].reshape(-1)
+        opp = opposite[he] if topo.edge_n_faces.min(initial=2) == 2 else np.where(he >= 0, opposite[he], -1)
         end_w = 0.5 * p + 0.375 * (1 - p)
         opp_w = 0.125 * (1 - p)
-        e_w = np.stack([end_w, end_w, opp_w, opp_w], axis=1).reshape(-1)
-        keep = e_cols >= 0
-        e_rows, e_cols, e_w = e_rows[keep], e_cols[keep], e_w[keep]
 
         # Vertex points.
         masks = creases.vertex_masks(topo, sharp)
-        _, _, other = topo.vertex_edges
+        offsets, _, other = topo.vertex_edges
         valence = topo.valence
         pair_v = np.repeat(np.arange(n_v), valence)
         terms = ()
@@ -248,12 +242,53 @@ class Loop(Scheme):
             nbr = masks.smooth[pair_v] * b[pair_v] + masks.neighbor
         return LevelRules(
             faces=child_faces(topo),
-            rows=np.concatenate([np.arange(n_v), pair_v, e_rows]),
-            cols=np.concatenate([np.arange(n_v), other, e_cols]),
-            weights=np.concatenate([center, nbr, e_w]),
+            rows=None,
+            cols=None,
+            weights=None,
+            matrix=_level_matrix(offsets, pair_v, other, center, nbr, topo.edges, opp, end_w, opp_w),
             child_vertex_sharpness=creases.child_vertex_sharpness(sharp.vertex, n_e),
             child_edge_sharpness=lambda child: creases.child_edge_sharpness(topo, sharp, child),
             terms=terms,
             child_edges=lambda: child_edges(topo),
         )
+
+
+def _level_matrix(offsets, pair_v, other, center, nbr, edges, opp, end_w, opp_w) -> sp.csr_matrix:
+    """The level map as canonical CSR, written row by row (no COO sort). Vertex row ``v``: ``v``
+    itself (weight ``center [V]``) among its neighbours ``other [2E]`` (``nbr``, over the
+    vertex-edge pairs ``offsets [V + 1]``, ``pair_v [2E]``, whose neighbours come in increasing
+    order). Edge row ``V + e``: ``edges [E, 2]`` (weight ``end_w [E]``) and ``opp [E, 2]``
+    (``opp_w``; ``-1``: no face)."""
+    n_v, n_p, n_e = len(center), len(other), len(edges)
+    n_vertex_rows = n_v + n_p
+    kind = np.int32 if n_vertex_rows + 4 * n_e < 2**31 else np.int64
+    after = other > pair_v  # neighbours after the vertex itself in its row
+    at_center = offsets[:-1] + np.arange(n_v) + np.bincount(pair_v[~after], minlength=n_v)
+    at_pair = np.arange(n_p) + pair_v + after
+    closed = opp.min(initial=0) >= 0
+    nnz = n_vertex_rows + (4 * n_e if closed else int((opp >= 0).sum()) + 2 * n_e)
+    cols = np.empty(nnz, dtype=kind)
+    w = np.empty(nnz)
+    cols[at_center], w[at_center] = np.arange(n_v), center
+    cols[at_pair], w[at_pair] = other, nbr
+    if closed:
+        e_cols, e_w = cols[n_vertex_rows:].reshape(n_e, 4), w[n_vertex_rows:].reshape(n_e, 4)
+        e_cols[:, :2], e_cols[:, 2:] = edges, opp
+        e_w[:, :2], e_w[:, 2:] = end_w[:, None], opp_w[:, None]
+        e_ptr = np.arange(4, 4 * n_e + 1, 4)
+    else:
+        keep = np.concatenate([np.ones((n_e, 2), dtype=bool), opp >= 0], axis=1)
+        cols[n_vertex_rows:] = np.concatenate([edges, opp], axis=1)[keep]
+        w[n_vertex_rows:] = np.stack([end_w, end_w, opp_w, opp_w], axis=1)[keep]
+        e_ptr = np.cumsum(keep.sum(axis=1))
+    # The vertex rows are sorted; the edge rows are sorted in place (a view of their entries).
+    sp.csr_matrix((w[n_vertex_rows:], cols[n_vertex_rows:], np.concatenate([[0], e_ptr]).astype(kind)),
+                  shape=(n_e, n_v)).sort_indices()
+    indptr = np.concatenate([offsets + np.arange(n_v + 1), n_vertex_rows + e_ptr]).astype(kind)
+    m = sp.csr_matrix((w, cols, indptr), shape=(n_v + n_e, n_v))
+    m.sum_duplicates()
+    m.eliminate_zeros()
+    return m
+
+
 SCHEMES = (Loop,)
