@@ -168,6 +168,10 @@ def _integer_indices(arr: np.ndarray) -> np.ndarray:
         raise FaceIndexError(
             f"vertex index {int(values[where])}{face} is beyond the int32 index range (at most {MAX_VERTICES:,} vertices)"
         )
+    if values.size and values.min() < -MAX_VERTICES:  # beyond int64 too: named before the cast
+        where = np.unravel_index(int(np.argmin(values)), values.shape)
+        face = f"face {int(where[0])}" if values.ndim == 2 else "a face"
+        raise FaceIndexError(f"{face} has a negative vertex index: {float(values[where]):g}")
     return values.astype(np.int64)
 
 

@@ -30,8 +30,10 @@ def test_every_error_is_a_value_error():
         ([[0, 1, 2], [0, 1, 3]], errors.OrientationError, r"faces 0 and 1 both traverse edge \(0 -> 1\)"),
         ([[0, 1, 2], [1, 0, 3], [0, 1, 4]], errors.NonManifoldEdgeError, r"edge \(0, 1\) is shared by 3 faces \[0, 1, 2\]"),
         ([[0.5, 1, 2]], errors.FaceIndexError, r"integers"),
+        ([[0.0, 1, 2], [0, -1e30, 1]], errors.FaceIndexError, r"face 1 has a negative vertex index: -1e\+30"),
     ],
 )
+@pytest.mark.filterwarnings("error")  # one clear error, no numpy warning on the way
 def test_bad_faces(faces, error, pattern):
     n = 5 if "7" not in str(faces) else 4
     with pytest.raises(error, match=pattern):
