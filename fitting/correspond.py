@@ -18,8 +18,9 @@ Three kinds of query (``search``):
   triangle, and the footpoint is then projected onto that triangle in float64. Where two
   triangles are within float32 rounding of each other the other one may win, so a distance can
   exceed the exact one by float32 rounding of the mesh's size (at most 4e-8 of the diagonal on
-  the bunny's 640k refined triangles). Building and querying the 640k triangles' tree is
-  3-4x faster than libigl's (``benchmarks/bench_closest.py --scale``).
+  the bunny's 640k refined triangles). Building and querying the 640k triangles' tree takes
+  0.46x libigl's time (``benchmarks/bench_closest.py --meshes bunny --cage 5000 --points
+  100000``); fcpw holds the GIL and runs on one thread.
 * ``"candidates"`` (what ``FitOptions(candidates=k)`` asks of the fit's
   iterations): k-d trees (``scipy.spatial.cKDTree``) of triangle centroids give the ``k`` nearest
   centroids of each query point, each candidate is projected exactly and the nearest projection
@@ -188,7 +189,7 @@ class ClosestPoints:
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if search == "bvh":
             if not np.isfinite(p).all():
-                raise FitError(f"closest points asked for {int((~np.isfinite(p).any(axis=1)).sum())} non-finite points")
+                raise FitError(f"closest points asked for {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
             face = self._bvh_faces(p)
             corners = self.vertices[self.triangles[face]]
             bary, d2 = _project(p, corners)

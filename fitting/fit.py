@@ -71,8 +71,8 @@ class FitOptions:
         max_time: wall-time budget of the fit in seconds (``None``: no limit).
         search: how the iterations find closest points (:mod:`fitting.correspond`): ``"bvh"``
             (default: fcpw's float32 tree picks the triangle, the footpoint is projected onto it
-            in float64; a distance can exceed the exact one by float32 rounding, about 1e-7 of
-            the scan's size) or ``"exact"`` (libigl's AABB tree, float64). The report's errors
+            in float64; a distance can exceed the exact one by float32 rounding, at most 4e-8 of
+            the diagonal on the bunny's 640k refined triangles) or ``"exact"`` (libigl's AABB tree, float64). The report's errors
             are always exact.
         candidates: ``None`` (default): ``search`` decides; an integer ``k``: the best of the
             ``k`` triangles with the nearest centroids (each projection exact, the footpoint not

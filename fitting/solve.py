@@ -204,8 +204,8 @@ def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: in
     refined vertices (by ``search``). Returns a dict of host arrays."""
     refined = problem.s @ x  # on the host: the direct solve then compiles no program at all
     faces = problem.refined_faces
-    # The two searches are independent and numpy and scipy release the GIL: on two idle cores
-    # running them side by side saves a fifth of the time.
+    # The two searches are independent; their numpy parts overlap on the pool, fcpw's queries
+    # (search="bvh") do not (fcpw holds the GIL), libigl's ("exact") neither.
     scan_side = None
     if problem.scan_index is not None:
         scan_side = pool().submit(problem.scan_index.query, refined, search=search)

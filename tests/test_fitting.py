@@ -107,8 +107,8 @@ def test_closest_points_bad_search_and_non_finite_points():
     index = correspond.ClosestPoints(m.vertices, m.faces)
     with pytest.raises(sj_errors.OptionError, match="search must be one of"):
         index.query(np.zeros((1, 3)), search="octree")
-    with pytest.raises(fitting.FitError, match="non-finite"):
-        index.query(np.array([[0.0, np.nan, 0.0]]), search="bvh")
+    with pytest.raises(fitting.FitError, match="asked for 1 non-finite points"):
+        index.query(np.array([[0.0, np.nan, 0.0], [0.0, 0.0, 0.0]]), search="bvh")
     with pytest.raises(sj_errors.OptionError, match="search must be 'bvh' or 'exact'"):
         fitting.FitOptions(search="octree")
 
