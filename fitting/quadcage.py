@@ -10,8 +10,8 @@ when the count misses ``n`` by more than :data:`SIZE_TOLERANCE`, a second run co
 Instant Meshes fills holes of the scan that are small next to its edge length, and can cut a thin
 handle. A cage whose components, boundary loops or genus differ from the scan's (or that cannot be
 repaired) is not used: the cage is then :func:`fitting.cage.decimate`'s topology-preserving
-triangle cage with its triangles paired into quads (:func:`pair_triangles`: greedy, best-shaped
-pairs first; unpaired triangles stay), which has the scan's topology and about ``n`` vertices by
+triangle cage with its triangles paired into quads (:func:`pair_triangles`: best-shaped pairs
+first, then augmenting paths until nearly every triangle has a partner), which has the scan's topology and about ``n`` vertices by
 construction. (pymeshlab's ``meshing_tri_to_quad_by_smart_triangle_pairing`` was tried for this:
 reading its polygons back with ``polygonal_face_list`` ran out of memory on the genus-12 test plate.)
 
@@ -24,6 +24,7 @@ on the shared scans, where Instant Meshes' cages fitted 1.5x (demosthenes) and 1
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import os
 import sys
@@ -133,8 +134,10 @@ def pair_triangles(vertices, triangles, *, max_dihedral: float = 90.0) -> np.nda
     ``-1`` padding for the triangles left alone. A pair is scored by how far its quad's corner
     angles are from 90 degrees plus the angle between the two triangles' normals; pairs whose
     quad would be non-convex (a corner of 170 degrees or more) or folded (normals more than
-    ``max_dihedral`` degrees apart) are not merged. Greedy in score order, so it keeps the
-    vertices, the orientation and the topology of the mesh."""
+    ``max_dihedral`` degrees apart) are not merged. Pairs are taken in score order, then
+    augmenting paths pair nearly every triangle left (:func:`_match`: on the shared scans' cages
+    of 1,000 and 5,000 vertices, 0-3 triangles stay where the score order alone left 5 %). It keeps
+    the vertices, the orientation and the topology of the mesh."""
     import subdiv_jax as sj
 
     v = np.asarray(vertices, np.float64)
@@ -165,11 +168,13 @@ def pair_triangles(vertices, triangles, *, max_dihedral: float = 90.0) -> np.nda
     return np.concatenate([quad[chosen], rest]) if len(chosen) else rest
 
 
-def _match(face_a, face_b, order, n_faces: int) -> np.ndarray:
+def _match(face_a, face_b, order, n_faces: int, *, max_search: int = 4096) -> np.ndarray:
     """A matching of faces along the allowed pairs ``order`` (indices into ``face_a``/``face_b``,
-    best first): greedy, then grown by augmenting paths of three pairs (``u - w = x - y``
-    becomes ``u = w - x = y``: one more pair). Returns ``[F]`` the pair of every face, ``-1`` for
-    faces left alone."""
+    best first): greedy, then grown by augmenting paths (a free face, a pair, a matched pair, a
+    pair, ... a free face: every pair along the path swaps between matched and not, one more
+    pair). Each free face's paths are searched breadth first (shortest first) over at most
+    ``max_search`` faces, without Edmonds' blossoms, so a few free faces may stay where a maximum
+    matching would have none. Returns ``[F]`` the pair of every face, ``-1`` for faces left alone."""
     pair = np.full(n_faces, -1, dtype=np.int64)
     for i in order:
         if pair[face_a[i]] < 0 and pair[face_b[i]] < 0:
@@ -179,28 +184,39 @@ def _match(face_a, face_b, order, n_faces: int) -> np.ndarray:
         options[face_a[i]].append(i)
         options[face_b[i]].append(i)
     other = lambda i, face: face_b[i] if face_a[i] == face else face_a[i]  # noqa: E731
-    for _ in range(3):
+    grown = True
+    while grown:
         grown = False
-        for u in np.nonzero(pair < 0)[0]:
-            for i in options[u]:
-                if pair[u] >= 0:
-                    break
-                w = other(i, u)
-                if pair[w] < 0:
-                    pair[u] = pair[w] = i
-                    grown = True
-                    break
-                x = other(pair[w], w)
-                for j in options[x]:
-                    y = other(j, x)
-                    if y not in (w, u) and pair[y] < 0:
-                        pair[u] = pair[w] = i
-                        pair[x] = pair[y] = j
-                        grown = True
-                        break
-        if not grown:
-            break
+        for root in np.nonzero(pair < 0)[0]:
+            if pair[root] < 0 and _augment(int(root), pair, options, other, max_search):
+                grown = True
     return pair
+
+
+def _augment(root: int, pair, options, other, max_search: int) -> bool:
+    """Search an augmenting path from the free face ``root`` and flip it (``pair`` in place)."""
+    reached = {root: (-1, -1)}  # face at an even step -> (pair that led to its partner, face before)
+    partners = set()
+    queue = collections.deque([root])
+    while queue and len(reached) < max_search:
+        x = queue.popleft()
+        for i in options[x]:
+            y = other(i, x)
+            if y in partners or y in reached:
+                continue
+            if pair[y] < 0:  # free: flip the path root ... x = y
+                while True:
+                    pair[x] = pair[y] = i
+                    i, before = reached[x]
+                    if i < 0:
+                        return True
+                    x, y = before, other(i, before)
+            partners.add(y)
+            z = other(pair[y], y)
+            if z not in reached:
+                reached[z] = (i, x)
+                queue.append(z)
+    return False
 
 
 def _topology(faces, n_vertices: int) -> tuple[int, int, int] | None:

@@ -174,6 +174,35 @@ def test_a_failed_trial_fit_loses(scans, monkeypatch):
     assert quadcage.trial_energy(v, f, *quadcage.paired_cage(v, f, 100)) == float("inf")
 
 
+def _rotated(triangles):
+    """Each triangle ``[T, 3]`` turned to start at its smallest vertex (orientation kept), as a set."""
+    t = np.asarray(triangles)
+    start = np.argmin(t, axis=1)[:, None]
+    return {tuple(r) for r in np.take_along_axis(t, (start + np.arange(3)) % 3, axis=1)}
+
+
+@pytest.mark.parametrize("name, n", [("spot", 300), ("demosthenes", 400), ("plate", 1000)])
+def test_paired_triangles_use_every_triangle_once_and_leave_few(scans, name, n):
+    """Each quad ``(a, d, b, c)`` is two neighbouring triangles ``(a, b, c)`` and ``(b, a, d)`` of
+    the cage in their orientation, each triangle is in exactly one face, and the augmenting
+    paths leave at most 1 % of the triangles unpaired (the score order alone left about 5 %)."""
+    tv, tf = cage.decimate(*scans[name], n)
+    q = quadcage.pair_triangles(tv, tf)
+    quads, alone = q[q[:, 3] >= 0], q[q[:, 3] < 0, :3]
+    halves = np.concatenate([quads[:, [0, 2, 3]], quads[:, [2, 0, 1]], alone])
+    assert len(halves) == len(tf) and _rotated(halves) == _rotated(tf)
+    assert len(alone) <= 0.01 * len(tf), len(alone)
+    assert cage.manifold_problem(q, len(tv)) is None
+
+
+def test_augmenting_paths_pair_what_the_score_order_leaves():
+    """A strip of four faces 0-1-2-3 whose best pair is the middle one: the score order takes
+    (1, 2) and leaves 0 and 3 alone; the augmenting path 0 = 1 - 2 = 3 pairs all four."""
+    face_a, face_b = np.array([0, 1, 2]), np.array([1, 2, 3])  # pair i joins faces i and i + 1
+    pair = quadcage._match(face_a, face_b, np.array([1, 0, 2]), 4)
+    assert list(pair) == [0, 0, 2, 2]
+
+
 def test_quad_cage_of_a_point_cloud():
     rng = np.random.default_rng(0)
     p = rng.normal(size=(3000, 3)) * [1.0, 0.6, 0.4]
