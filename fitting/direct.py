@@ -124,8 +124,7 @@ class DirectSolver:
 
     def __init__(self, problem):
         self.points = problem.points
-        self.s = problem.s_t.T.tocsr()  # [K, N]
-        self.s_t = problem.s_t
+        self.s = problem.s  # [K, N], the plan's storage order (the products below sum in row order)
         self.lap = problem.lap_t_lap
         self.refined = FixedGrams(self.s)
         self.order = FillOrder()
@@ -146,7 +145,7 @@ class DirectSolver:
         rows = (bary_rows @ self.s).tocsr()  # C [M, N]
         hp = _apply(h, self.points)
         up = _apply(u, c["near"])
-        rhs = (rows.T @ hp + self.s_t @ up + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
+        rhs = (rows.T @ hp + self.s.T @ up + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
         totals = _complex_totals(rows, h)
         values = self.system.values(totals, self.refined.values(u), weights.fair)
         if values is None:  # the scan's products left the level's pattern: the general assembly
@@ -414,8 +413,7 @@ class FixedGrams:
     ``(min, max)`` one, so ``(P u)[upper_of]`` fills both triangles."""
 
     def __init__(self, s: sp.csr_matrix):
-        s = sp.csr_matrix(s)
-        s.sort_indices()
+        s = sp.csr_matrix(s).sorted_indices()  # a copy: the caller's storage order is kept
         k, n = s.shape
         self.pattern = (s.T @ s).tocsr()
         self.pattern.sort_indices()

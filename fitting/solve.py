@@ -187,10 +187,14 @@ class Problem:
         self.lap_diag = np.asarray(lap.multiply(lap).sum(axis=0)).ravel()  # diag(L^T L)
         if self.scan_index is not None:
             self.scan_normals = face_normals(self.scan_index.vertices, self.scan_index.triangles)
-        s = self.plan.matrix().tocsr()
-        self.s = s  # [NR, N]
-        self.s_t = s.T.tocsr()
+        self.s = self.plan.matrix().tocsr()  # [NR, N]
         self.lap_t_lap = (lap.T @ lap).tocsr()
+
+    @functools.cached_property
+    def s_t(self):
+        """``[N, NR]`` CSR ``S^T`` (the optimistix solvers' gradient; the direct solve reads
+        ``s.T`` and never builds it)."""
+        return self.s.T.tocsr()
 
     @functools.cached_property
     def s_squared_t(self):
@@ -408,7 +412,8 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
     c = None
     for it in range(loop.max_iterations):
         start = time.perf_counter()
-        c = correspondences(problem, x, loop.search, loop.candidates, None if c is None else c["face"])
+        last, c = (None if c is None else c["face"]), None  # the last round's arrays freed before the search
+        c = correspondences(problem, x, loop.search, loop.candidates, last)
         if settings.solver == "direct":
             weights = row_weights(problem, x, c, loop)
             parts = weights.parts

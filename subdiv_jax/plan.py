@@ -457,6 +457,33 @@ def plan(
 def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evaluation, limit, tangents,
                    tags) -> Plan:
     """Run the scheme level by level and pack the stencils (the host half of :func:`plan`)."""
+    dtype = prep.dtype
+    info, pending = build_levels(prep, packer, parameters, levels=levels, options=options, evaluation=evaluation,
+                                 limit=limit, tangents=tangents, tags=tags)
+    masks = limit or tangents
+    made_limit = (limit_rules.LimitStencils.from_masks_async(info.limit, packer, dtype, position=limit) if masks
+                  else lambda: None)
+    face_levels = tuple(on_device(f.as_array(), np.int32) for f in info.faces)
+    counts = on_device([(f.n_vertices, f.n_faces) for f in info.faces], np.int32)
+    if evaluation == "factorised" and info.host_levels:
+        composed = Stencil.factorised([b for b, _ in info.host_levels], dtype=dtype)
+        return Plan(level_maps=(), composed=composed, params={}, face_levels=face_levels, counts=counts, info=info,
+                    limit_maps=made_limit())
+    maps = tuple(made() for made in pending)
+    limit_maps = made_limit()
+    params = {name: on_device(table, dtype) for name, table in parameters.items()}
+    bounds = {}
+    if "crease_sharpness" in parameters:
+        bounds["crease_sharpness"] = on_device(sharpness_bounds(parameters["crease_sharpness"], levels))
+    return Plan(level_maps=maps, composed=None, params=params, face_levels=face_levels, counts=counts, info=info,
+                limit_maps=limit_maps, param_bounds=bounds)
+
+
+def build_levels(prep: Prepared, packer, parameters, *, levels, options, evaluation, limit, tangents,
+                 tags) -> tuple[PlanInfo, list]:
+    """The scheme run level by level: the :class:`PlanInfo` (faces, host matrices, limit masks)
+    and, for ``evaluation="levels"`` with a ``packer`` (an executor), each level's tables packed on
+    its threads (:func:`~subdiv_jax.level_maps.packed_level`; none without a packer)."""
     rules, topo, sharp, base_faces, dtype = prep.rules, prep.topo, prep.sharp, prep.faces, prep.dtype
     all_faces: list[Faces] = [base_faces]
     host_levels = []
@@ -483,7 +510,7 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
             )
             terms += [HostTerm("crease_sharpness", m, idx) for m, idx in found]
         host_levels.append((base, terms))
-        if evaluation == "levels":
+        if evaluation == "levels" and packer is not None:
             pending.append(packed_level(base, terms, dtype, packer))
         all_faces.append(step.faces)
         if level + 1 < levels:
@@ -508,19 +535,4 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
         tags={k: None if v is None else np.asarray(v) for k, v in prep.tags.items()},
         limit=limit_masks,
     )
-    made_limit = (limit_rules.LimitStencils.from_masks_async(info.limit, packer, dtype, position=limit) if masks
-                  else lambda: None)
-    face_levels = tuple(on_device(f.as_array(), np.int32) for f in all_faces)
-    counts = on_device([(f.n_vertices, f.n_faces) for f in all_faces], np.int32)
-    if evaluation == "factorised" and host_levels:
-        composed = Stencil.factorised([b for b, _ in host_levels], dtype=dtype)
-        return Plan(level_maps=(), composed=composed, params={}, face_levels=face_levels, counts=counts, info=info,
-                    limit_maps=made_limit())
-    maps = tuple(made() for made in pending)
-    limit_maps = made_limit()
-    params = {name: on_device(table, dtype) for name, table in parameters.items()}
-    bounds = {}
-    if "crease_sharpness" in parameters:
-        bounds["crease_sharpness"] = on_device(sharpness_bounds(parameters["crease_sharpness"], levels))
-    return Plan(level_maps=maps, composed=None, params=params, face_levels=face_levels, counts=counts, info=info,
-                limit_maps=limit_maps, param_bounds=bounds)
+    return info, pending
