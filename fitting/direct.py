@@ -64,20 +64,32 @@ class FillOrder:
         self.size = None  # the systems' size it was found for
 
     def __call__(self, matrix: sp.spmatrix) -> np.ndarray | None:
-        if matrix.shape[0] != self.size:  # the first matrix (a system of another size: found anew)
-            self.size, self.perm = matrix.shape[0], None
+        return self.of_graph(matrix.shape[0], lambda: _vertex_graph(matrix))
+
+    def of_graph(self, size: int, graph) -> np.ndarray | None:
+        """The order of a ``size x size`` system whose vertex graph (csr ``[N, N]``, sorted, no
+        diagonal) ``graph()`` makes, called only when an order is to be found."""
+        if size != self.size:  # the first matrix (a system of another size: found anew)
+            self.size, self.perm = size, None
             if self.size >= METIS_FROM:
                 import pymetis
 
-                n = self.size // 3
-                coo = sp.coo_matrix(matrix)
-                graph = sp.csr_matrix((np.ones(coo.nnz), (coo.row % n, coo.col % n)), shape=(n, n))
-                graph.setdiag(0)
-                graph.eliminate_zeros()
+                graph = graph()
                 adjacency = pymetis.CSRAdjacency(graph.indptr.astype(np.int32), graph.indices.astype(np.int32))
                 vertex = np.asarray(pymetis.nested_dissection(adjacency)[0], dtype=np.int64)
-                self.perm = (np.arange(3)[None, :] * n + vertex[:, None]).ravel()
+                self.perm = (np.arange(3)[None, :] * (size // 3) + vertex[:, None]).ravel()
         return self.perm
+
+
+def _vertex_graph(matrix: sp.spmatrix) -> sp.csr_matrix:
+    """``[N, N]``: vertices ``i != j`` joined where an entry ``(c N + i, d N + j)`` of the
+    ``3N x 3N`` matrix is stored."""
+    n = matrix.shape[0] // 3
+    coo = sp.coo_matrix(matrix)
+    graph = sp.csr_matrix((np.ones(coo.nnz), (coo.row % n, coo.col % n)), shape=(n, n))
+    graph.setdiag(0)
+    graph.eliminate_zeros()
+    return graph
 
 
 #: Entries of :class:`FixedGrams`'s matrix made at a time (bounds its temporaries).
@@ -140,13 +152,15 @@ class DirectSolver:
         k, n = self.s.shape
         m = len(c["bary"])
         h = symmetric_weights(weights.w_plane, weights.w_point, c["normal"])  # [M, 6]
-        u = symmetric_weights(weights.u_plane, weights.u_point, c["near_normal"])  # [K, 6]
-        bary_rows = sp.csr_matrix((c["bary"].ravel(), c["tri"].ravel(), np.arange(0, 3 * m + 1, 3)), shape=(m, k))
-        rows = (bary_rows @ self.s).tocsr()  # C [M, N]
-        hp = _apply(h, self.points)
-        up = _apply(u, c["near"])
-        rhs = (rows.T @ hp + self.s.T @ up + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
+        rows = sp.csr_matrix((c["bary"].ravel(), c["tri"].ravel(), np.arange(0, 3 * m + 1, 3)), shape=(m, k))
+        rows = (rows @ self.s).tocsr()  # C [M, N]
+        scan_rhs = rows.T @ _apply(h, self.points)
+        # The scan's products make the largest temporaries (on the pool's threads, whose memory
+        # stays theirs): the refined vertices' [K, 6] arrays are made after them, rows freed first.
         totals = _complex_totals(rows, h)
+        del rows, h
+        u = symmetric_weights(weights.u_plane, weights.u_point, c["near_normal"])  # [K, 6]
+        rhs = (scan_rhs + self.s.T @ _apply(u, c["near"]) + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
         values = self.system.values(totals, self.refined.values(u), weights.fair)
         if values is None:  # the scan's products left the level's pattern: the general assembly
             grams = [a + b for a, b in zip(_split(totals), self.refined(u))]
@@ -224,6 +238,20 @@ class LevelSystem:
         out[self.diagonal] += ridge
         return out
 
+    def graph(self, values: np.ndarray) -> sp.csr_matrix:
+        """The vertex graph of :meth:`matrix` ``(values)`` (as :class:`FillOrder` reads it: the
+        pairs with a nonzero entry in some block, not their values), from the ``N x N`` pattern
+        without making the ``3N x 3N`` matrix."""
+        n = self.n
+        alive = np.zeros(len(self.keys), dtype=bool)
+        alive[self.source[values != 0] // 6] = True  # a block's (i, j) entry, or its (j, i) one
+        keys = self.keys[alive]
+        pairs = np.unique(np.concatenate([keys, (keys % n) * n + keys // n]))
+        rows, cols = np.divmod(pairs, n)
+        off = rows != cols
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(rows[off], minlength=n))])
+        return sp.csr_matrix((np.ones(int(off.sum())), cols[off], indptr), shape=(n, n))
+
     def matrix(self, values: np.ndarray) -> sp.csc_matrix:
         """The whole symmetric ``[3N, 3N]`` matrix of lower-triangle ``values``."""
         size = 3 * self.n
@@ -232,7 +260,7 @@ class LevelSystem:
 
     def solve(self, values: np.ndarray, rhs: np.ndarray, order: FillOrder) -> np.ndarray:
         """:func:`spd_solve` of the matrix of ``values``, CHOLMOD's symbolic analysis kept."""
-        perm = order.perm if order.size == 3 * self.n else order(self.matrix(values))
+        perm = order.of_graph(3 * self.n, lambda: self.graph(values))
         x = None
         if factorisation() == "cholmod":
             x = self._cholmod(values, rhs, perm)
@@ -394,15 +422,14 @@ def _split(totals: list) -> list:
 
 
 def _complex_grams(part) -> list:
-    rows, w = part
-    rows = rows.astype(np.complex128)
+    rows, w = part  # real: scipy casts a product's real operand itself (the same values, no copy kept)
     rows_t = rows.T.tocsr()
     counts = np.diff(rows.indptr)
     out = []
     for j in range(0, 6, 2):
-        scale = np.repeat(w[:, j] + 1j * w[:, j + 1], counts)
-        scaled = sp.csr_matrix((rows.data * scale, rows.indices, rows.indptr), shape=rows.shape)
-        out.append(rows_t @ scaled)
+        scaled = rows.data * np.repeat(w[:, j] + 1j * w[:, j + 1], counts)
+        out.append(rows_t @ sp.csr_matrix((scaled, rows.indices, rows.indptr), shape=rows.shape))
+        del scaled  # before the next one is made: one at a time in the thread's memory
     return out
 
 
