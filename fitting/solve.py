@@ -176,7 +176,9 @@ class Problem:
     scan_index: object = None  # ClosestPoints of the scan mesh (surface-to-scan onto the mesh)
 
     def __post_init__(self):
-        self.refined_faces = np.asarray(self.plan.faces, dtype=np.int64)
+        self.refined_faces = _triangle_rows(self.plan)
+        if self.refined_faces is None:
+            self.refined_faces = np.asarray(self.plan.faces, dtype=np.int64)
         if self.refined_faces.shape[1] != 3 or np.any(self.refined_faces < 0):
             from .targets import triangulate
 
@@ -200,6 +202,17 @@ class Problem:
     def s_squared_t(self):
         """``[N, NR]`` the squares of ``S^T``'s entries (the optimistix solvers' preconditioner)."""
         return self.s.multiply(self.s).T.tocsr()
+
+
+def _triangle_rows(plan) -> np.ndarray | None:
+    """``[F, 3] int64`` a read-only view of the plan's own refined triangles (not a copy), or
+    ``None`` where it has none on the host or they are not all triangles."""
+    faces = plan.info.faces
+    if faces is None or faces[-1].uniform_arity() != 3:
+        return None
+    rows = faces[-1].corners.reshape(-1, 3)
+    rows.flags.writeable = False
+    return rows if rows.dtype == np.int64 else None
 
 
 def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: int | None, previous=None):

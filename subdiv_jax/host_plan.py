@@ -1,16 +1,17 @@
-"""The host half of a plan: every level's faces and sparse matrices, no device tables.
+"""The host half of a plan: every level's faces and the composed sparse matrix, no device tables.
 
 ``host_plan(faces, scheme, levels)`` runs the same topology and rules as :func:`subdiv_jax.plan`
-(the same :class:`~subdiv_jax.plan_info.PlanInfo`, the same ``matrix()`` to the bit) but packs no
-stencil and puts nothing on the device: for code that only reads the refined faces and the
-composed matrix on the host (the direct solve of ``fitting``), whose memory would otherwise hold
-tables it never applies (about 76 MB for a 5000-vertex Loop cage at 3 levels) and the high-water
-mark of packing them. It cannot be applied to a cage: build a :func:`~subdiv_jax.plan` for that.
+(the same faces, the same ``matrix()`` to the bit) but packs no stencil and puts nothing on the
+device: for code that only reads the refined faces and the composed matrix on the host (the direct
+solve of ``fitting``), whose memory would otherwise hold tables it never applies (about 76 MB for
+a 5000-vertex Loop cage at 3 levels) and the high-water mark of packing them. The levels' own
+matrices are composed once and dropped (26 MB there): ``matrix()`` is that one matrix, read-only.
+It cannot be applied to a cage: build a :func:`~subdiv_jax.plan` for that.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -26,10 +27,10 @@ from .prepared import prepare
 class HostPlan:
     """What :func:`host_plan` returns: the host data of a :class:`~subdiv_jax.plan.Plan` with the
     same names (``info``, ``n_in``, ``n_out``, ``levels``, ``faces``, ``faces_at``, ``report``,
-    ``matrix``) and values, ``params`` as host arrays."""
+    ``matrix``) and values; ``info.host_levels`` is ``None`` (composed into :attr:`composed`)."""
 
     info: PlanInfo
-    params: dict
+    composed: sp.csr_matrix  # [V', V], read-only arrays
 
     @property
     def levels(self) -> int:
@@ -62,10 +63,10 @@ class HostPlan:
         return self.info.report
 
     def matrix(self) -> sp.csr_matrix:
-        """The composed map from control to refined vertices, ``[V', V]`` CSR (as ``Plan.matrix()``
-        with the plan's parameter values)."""
-        values = {k: np.asarray(v, dtype=np.float64) for k, v in self.params.items()}
-        return compose(host_maps(self.info.host_levels, values), self.n_in)
+        """The composed map from control to refined vertices, ``[V', V]`` CSR (the values and
+        storage order of ``Plan.matrix()`` with the plan's parameter values): the same matrix at
+        every call, its arrays read-only (copy it to change it)."""
+        return self.composed
 
 
 def host_plan(faces, scheme="loop", levels: int = 1, *, n_vertices: int | None = None, boundary: str = "edge_only",
@@ -89,5 +90,9 @@ def host_plan(faces, scheme="loop", levels: int = 1, *, n_vertices: int | None =
     options = dict(boundary=boundary, evaluation="levels", crease_method=crease_method, **prep.scheme_options)
     info, _ = build_levels(prep, None, parameters, levels=int(levels), options=options, evaluation="levels",
                            limit=False, tangents=False, tags=None)
-    params = {name: np.asarray(table, dtype=prep.dtype) for name, table in parameters.items()}
-    return HostPlan(info=info, params=params)
+    # Plan.matrix()'s parameter values: the tables in the plan's dtype, read back as float64.
+    values = {name: np.asarray(np.asarray(table, dtype=prep.dtype), dtype=np.float64) for name, table in parameters.items()}
+    composed = compose(host_maps(info.host_levels, values), info.n_vertices[0])
+    for array in (composed.data, composed.indices, composed.indptr):
+        array.flags.writeable = False
+    return HostPlan(info=replace(info, host_levels=None), composed=composed)
