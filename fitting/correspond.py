@@ -57,6 +57,9 @@ _WITHIN_SLACK = 1e-5
 _TIER_FACTOR = 4.0
 # Candidate projections per numpy chunk (keeps the temporaries in cache).
 _CHUNK = 16384
+#: Points per block of a ``search="bvh"`` query (each point's result is its own: the blocks bound
+#: the temporaries, fcpw's hit list and the corners, to a few MB instead of 50 for 320k points).
+_BVH_BLOCK = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -206,10 +209,8 @@ class ClosestPoints:
         if search == "bvh":
             if not np.isfinite(p).all():
                 raise FitError(f"closest points asked for {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
-            face = self._bvh_faces(p, within)
-            corners = self.vertices[self.triangles[face]]
-            bary, d2 = _project(p, corners)
-        elif search == "exact":
+            return self._bvh_query(p, within)
+        if search == "exact":
             if self._aabb is None:
                 import igl
 
@@ -226,6 +227,19 @@ class ClosestPoints:
             face, bary, d2 = self._nearest_candidates(p)
             corners = self._corners[face]
         closest = np.einsum("mi,mij->mj", bary, corners)
+        return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
+
+    def _bvh_query(self, p, within) -> Footpoints:
+        """The ``"bvh"`` search of ``p [M, 3]`` (finite), in blocks of :data:`_BVH_BLOCK` points."""
+        m = len(p)
+        within = None if within is None else np.asarray(within, dtype=np.float64)
+        closest, d2, face, bary = np.empty((m, 3)), np.empty(m), np.empty(m, dtype=np.int64), np.empty((m, 3))
+        for s in range(0, m, _BVH_BLOCK):
+            e = min(s + _BVH_BLOCK, m)
+            face[s:e] = self._bvh_faces(p[s:e], None if within is None else within[s:e])
+            corners = self.vertices[self.triangles[face[s:e]]]
+            bary[s:e], d2[s:e] = _project(p[s:e], corners)
+            closest[s:e] = np.einsum("mi,mij->mj", bary[s:e], corners)
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
 
     def _bvh_faces(self, p, within=None) -> np.ndarray:

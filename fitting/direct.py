@@ -18,7 +18,8 @@ refined vertex ``u = u_plane m m^T + u_point I`` on itself. The six distinct ``N
 
 * scan points: ``C^T diag(h_cd) C`` with ``C = B S [M, N]`` (``B`` the barycentric rows), two
   blocks at a time as the real and imaginary parts of one complex product, the points split
-  between two threads (:mod:`fitting.threads`; scipy's sparse products release the GIL);
+  between the calling thread and the pool's (:mod:`fitting.threads`; scipy's sparse products
+  release the GIL);
 * refined vertices: ``S^T diag(u_cd) S`` for all six at once as one product ``P u`` with a fixed
   matrix ``P`` built per level, whose rows are the upper-triangle entries of ``S^T S`` and whose
   columns the refined vertices (``P[(i, j), k] = S[k, i] S[k, j]``).
@@ -155,8 +156,8 @@ class DirectSolver:
         rows = sp.csr_matrix((c["bary"].ravel(), c["tri"].ravel(), np.arange(0, 3 * m + 1, 3)), shape=(m, k))
         rows = (rows @ self.s).tocsr()  # C [M, N]
         scan_rhs = rows.T @ _apply(h, self.points)
-        # The scan's products make the largest temporaries (on the pool's threads, whose memory
-        # stays theirs): the refined vertices' [K, 6] arrays are made after them, rows freed first.
+        # The scan's products make the largest temporaries (half on the pool's thread, whose heap
+        # keeps its size): the refined vertices' [K, 6] arrays are made after them, rows freed first.
         totals = _complex_totals(rows, h)
         del rows, h
         u = symmetric_weights(weights.u_plane, weights.u_point, c["near_normal"])  # [K, 6]
@@ -401,16 +402,16 @@ def _apply(w: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def weighted_grams(rows: sp.csr_matrix, w: np.ndarray) -> list:
     """``[sum_r w[r, j] rows_r^T rows_r for j in range(6)]`` (each ``[N, N]`` csr) of the rows
-    ``[R, N]``: columns paired as complex weights, the rows halved between the two threads."""
+    ``[R, N]``: columns paired as complex weights, the rows halved between this thread and the pool's."""
     return _split(_complex_totals(rows, w))
 
 
 def _complex_totals(rows: sp.csr_matrix, w: np.ndarray) -> list:
     """The three complex ``[N, N]`` csr ``sum_r (w[r, 2j] + i w[r, 2j + 1]) rows_r^T rows_r``."""
     half = rows.shape[0] // 2
-    parts = [(rows[:half], w[:half]), (rows[half:], w[half:])]
-    first, second = pool().map(_complex_grams, parts)
-    return [a + b for a, b in zip(first, second)]
+    second = pool().submit(_complex_grams, (rows[half:], w[half:]))
+    first = _complex_grams((rows[:half], w[:half]))  # the other half on this thread (and its memory)
+    return [a + b for a, b in zip(first, second.result())]
 
 
 def _split(totals: list) -> list:
