@@ -574,6 +574,31 @@ def test_metis_order_solves_the_same_system(truth, monkeypatch):
     assert len(by_metis.order.perm) == small.shape[0]
 
 
+def test_level_system_graph_is_the_matrix_vertex_graph(truth):
+    """:meth:`direct.LevelSystem.graph` (what the METIS order reads, from the level's pattern) is
+    the vertex graph of the ``3N x 3N`` matrix, also where entries are exactly zero in some or all
+    blocks (a matrix drops them: say, no surface-to-scan term)."""
+    problem, x0, c, weights = _l2_system(truth)
+    solver = direct.DirectSolver(problem)
+    h = direct.symmetric_weights(weights.w_plane, weights.w_point, c["normal"])
+    u = direct.symmetric_weights(weights.u_plane, weights.u_point, c["near_normal"])
+    m, k = len(c["bary"]), solver.s.shape[0]
+    rows = (sp.csr_matrix((c["bary"].ravel(), c["tri"].ravel(), np.arange(0, 3 * m + 1, 3)), shape=(m, k)) @ solver.s).tocsr()
+    values = solver.system.values(direct._complex_totals(rows, h), solver.refined.values(u), weights.fair)
+    rng = np.random.default_rng(5)
+    keys, n = solver.system.keys, len(x0)
+    pairs = rng.choice(keys[keys // n != keys % n], 40, replace=False)
+    gone = np.isin(keys[solver.system.source // 6], np.r_[pairs, (pairs % n) * n + pairs // n])  # all blocks of 40 pairs
+    sizes = []
+    for zeroed in (values, np.where(gone, 0.0, values), np.where(rng.random(len(values)) < 0.3, 0.0, values)):
+        expected = direct._vertex_graph(solver.system.matrix(zeroed))
+        graph = solver.system.graph(zeroed)
+        np.testing.assert_array_equal(graph.indptr, expected.indptr)
+        np.testing.assert_array_equal(graph.indices, expected.indices)
+        sizes.append(graph.nnz)
+    assert sizes[1] < sizes[0]  # the zeroed pairs are no edges
+
+
 def test_direct_fit_recovers_a_known_cage(truth, recovered):
     """...and compiles no XLA program: every step of the default fit runs on the host, so a scan
     of any new size costs no compilation."""
