@@ -169,6 +169,7 @@ class DirectSolver:
             ridge = 1e-12 * max(float(h_mat.diagonal().mean()), 1e-300)
             x = spd_solve(h_mat + sp.diags(np.full(3 * n, ridge), format="csc"), rhs, self.order)
         else:
+            del totals, u  # before the factorisation's own memory (its first one the largest)
             x = self.system.solve(values, rhs, self.order)
         return x.reshape(3, n).T
 
