@@ -18,7 +18,8 @@ refined vertex ``u = u_plane m m^T + u_point I`` on itself. The six distinct ``N
 
 * scan points: ``C^T diag(h_cd) C`` with ``C = B S [M, N]`` (``B`` the barycentric rows), two
   blocks at a time as the real and imaginary parts of one complex product, the points split
-  between two threads (:mod:`fitting.threads`; scipy's sparse products release the GIL);
+  between the calling thread and the pool's (:mod:`fitting.threads`; scipy's sparse products
+  release the GIL);
 * refined vertices: ``S^T diag(u_cd) S`` for all six at once as one product ``P u`` with a fixed
   matrix ``P`` built per level, whose rows are the upper-triangle entries of ``S^T S`` and whose
   columns the refined vertices (``P[(i, j), k] = S[k, i] S[k, j]``).
@@ -64,20 +65,32 @@ class FillOrder:
         self.size = None  # the systems' size it was found for
 
     def __call__(self, matrix: sp.spmatrix) -> np.ndarray | None:
-        if matrix.shape[0] != self.size:  # the first matrix (a system of another size: found anew)
-            self.size, self.perm = matrix.shape[0], None
+        return self.of_graph(matrix.shape[0], lambda: _vertex_graph(matrix))
+
+    def of_graph(self, size: int, graph) -> np.ndarray | None:
+        """The order of a ``size x size`` system whose vertex graph (csr ``[N, N]``, sorted, no
+        diagonal) ``graph()`` makes, called only when an order is to be found."""
+        if size != self.size:  # the first matrix (a system of another size: found anew)
+            self.size, self.perm = size, None
             if self.size >= METIS_FROM:
                 import pymetis
 
-                n = self.size // 3
-                coo = sp.coo_matrix(matrix)
-                graph = sp.csr_matrix((np.ones(coo.nnz), (coo.row % n, coo.col % n)), shape=(n, n))
-                graph.setdiag(0)
-                graph.eliminate_zeros()
+                graph = graph()
                 adjacency = pymetis.CSRAdjacency(graph.indptr.astype(np.int32), graph.indices.astype(np.int32))
                 vertex = np.asarray(pymetis.nested_dissection(adjacency)[0], dtype=np.int64)
-                self.perm = (np.arange(3)[None, :] * n + vertex[:, None]).ravel()
+                self.perm = (np.arange(3)[None, :] * (size // 3) + vertex[:, None]).ravel()
         return self.perm
+
+
+def _vertex_graph(matrix: sp.spmatrix) -> sp.csr_matrix:
+    """``[N, N]``: vertices ``i != j`` joined where an entry ``(c N + i, d N + j)`` of the
+    ``3N x 3N`` matrix is stored."""
+    n = matrix.shape[0] // 3
+    coo = sp.coo_matrix(matrix)
+    graph = sp.csr_matrix((np.ones(coo.nnz), (coo.row % n, coo.col % n)), shape=(n, n))
+    graph.setdiag(0)
+    graph.eliminate_zeros()
+    return graph
 
 
 #: Entries of :class:`FixedGrams`'s matrix made at a time (bounds its temporaries).
@@ -124,8 +137,7 @@ class DirectSolver:
 
     def __init__(self, problem):
         self.points = problem.points
-        self.s = problem.s_t.T.tocsr()  # [K, N]
-        self.s_t = problem.s_t
+        self.s = problem.s  # [K, N], the plan's storage order (the products below sum in row order)
         self.lap = problem.lap_t_lap
         self.refined = FixedGrams(self.s)
         self.order = FillOrder()
@@ -141,13 +153,15 @@ class DirectSolver:
         k, n = self.s.shape
         m = len(c["bary"])
         h = symmetric_weights(weights.w_plane, weights.w_point, c["normal"])  # [M, 6]
-        u = symmetric_weights(weights.u_plane, weights.u_point, c["near_normal"])  # [K, 6]
-        bary_rows = sp.csr_matrix((c["bary"].ravel(), c["tri"].ravel(), np.arange(0, 3 * m + 1, 3)), shape=(m, k))
-        rows = (bary_rows @ self.s).tocsr()  # C [M, N]
-        hp = _apply(h, self.points)
-        up = _apply(u, c["near"])
-        rhs = (rows.T @ hp + self.s_t @ up + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
+        rows = sp.csr_matrix((c["bary"].ravel(), c["tri"].ravel(), np.arange(0, 3 * m + 1, 3)), shape=(m, k))
+        rows = (rows @ self.s).tocsr()  # C [M, N]
+        scan_rhs = rows.T @ _apply(h, self.points)
+        # The scan's products make the largest temporaries (half on the pool's thread, whose heap
+        # keeps its size): the refined vertices' [K, 6] arrays are made after them, rows freed first.
         totals = _complex_totals(rows, h)
+        del rows, h
+        u = symmetric_weights(weights.u_plane, weights.u_point, c["near_normal"])  # [K, 6]
+        rhs = (scan_rhs + self.s.T @ _apply(u, c["near"]) + weights.fair * (self.lap @ weights.x_ref)).T.ravel()
         values = self.system.values(totals, self.refined.values(u), weights.fair)
         if values is None:  # the scan's products left the level's pattern: the general assembly
             grams = [a + b for a, b in zip(_split(totals), self.refined(u))]
@@ -155,6 +169,7 @@ class DirectSolver:
             ridge = 1e-12 * max(float(h_mat.diagonal().mean()), 1e-300)
             x = spd_solve(h_mat + sp.diags(np.full(3 * n, ridge), format="csc"), rhs, self.order)
         else:
+            del totals, u  # before the factorisation's own memory (its first one the largest)
             x = self.system.solve(values, rhs, self.order)
         return x.reshape(3, n).T
 
@@ -225,6 +240,20 @@ class LevelSystem:
         out[self.diagonal] += ridge
         return out
 
+    def graph(self, values: np.ndarray) -> sp.csr_matrix:
+        """The vertex graph of :meth:`matrix` ``(values)`` (as :class:`FillOrder` reads it: the
+        pairs with a nonzero entry in some block, not their values), from the ``N x N`` pattern
+        without making the ``3N x 3N`` matrix."""
+        n = self.n
+        alive = np.zeros(len(self.keys), dtype=bool)
+        alive[self.source[values != 0] // 6] = True  # a block's (i, j) entry, or its (j, i) one
+        keys = self.keys[alive]
+        pairs = np.unique(np.concatenate([keys, (keys % n) * n + keys // n]))
+        rows, cols = np.divmod(pairs, n)
+        off = rows != cols
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(rows[off], minlength=n))])
+        return sp.csr_matrix((np.ones(int(off.sum())), cols[off], indptr), shape=(n, n))
+
     def matrix(self, values: np.ndarray) -> sp.csc_matrix:
         """The whole symmetric ``[3N, 3N]`` matrix of lower-triangle ``values``."""
         size = 3 * self.n
@@ -233,7 +262,7 @@ class LevelSystem:
 
     def solve(self, values: np.ndarray, rhs: np.ndarray, order: FillOrder) -> np.ndarray:
         """:func:`spd_solve` of the matrix of ``values``, CHOLMOD's symbolic analysis kept."""
-        perm = order.perm if order.size == 3 * self.n else order(self.matrix(values))
+        perm = order.of_graph(3 * self.n, lambda: self.graph(values))
         x = None
         if factorisation() == "cholmod":
             x = self._cholmod(values, rhs, perm)
@@ -374,16 +403,16 @@ def _apply(w: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def weighted_grams(rows: sp.csr_matrix, w: np.ndarray) -> list:
     """``[sum_r w[r, j] rows_r^T rows_r for j in range(6)]`` (each ``[N, N]`` csr) of the rows
-    ``[R, N]``: columns paired as complex weights, the rows halved between the two threads."""
+    ``[R, N]``: columns paired as complex weights, the rows halved between this thread and the pool's."""
     return _split(_complex_totals(rows, w))
 
 
 def _complex_totals(rows: sp.csr_matrix, w: np.ndarray) -> list:
     """The three complex ``[N, N]`` csr ``sum_r (w[r, 2j] + i w[r, 2j + 1]) rows_r^T rows_r``."""
     half = rows.shape[0] // 2
-    parts = [(rows[:half], w[:half]), (rows[half:], w[half:])]
-    first, second = pool().map(_complex_grams, parts)
-    return [a + b for a, b in zip(first, second)]
+    second = pool().submit(_complex_grams, (rows[half:], w[half:]))
+    first = _complex_grams((rows[:half], w[:half]))  # the other half on this thread (and its memory)
+    return [a + b for a, b in zip(first, second.result())]
 
 
 def _split(totals: list) -> list:
@@ -395,15 +424,14 @@ def _split(totals: list) -> list:
 
 
 def _complex_grams(part) -> list:
-    rows, w = part
-    rows = rows.astype(np.complex128)
+    rows, w = part  # real: scipy casts a product's real operand itself (the same values, no copy kept)
     rows_t = rows.T.tocsr()
     counts = np.diff(rows.indptr)
     out = []
     for j in range(0, 6, 2):
-        scale = np.repeat(w[:, j] + 1j * w[:, j + 1], counts)
-        scaled = sp.csr_matrix((rows.data * scale, rows.indices, rows.indptr), shape=rows.shape)
-        out.append(rows_t @ scaled)
+        scaled = rows.data * np.repeat(w[:, j] + 1j * w[:, j + 1], counts)
+        out.append(rows_t @ sp.csr_matrix((scaled, rows.indices, rows.indptr), shape=rows.shape))
+        del scaled  # before the next one is made: one at a time in the thread's memory
     return out
 
 
@@ -414,8 +442,7 @@ class FixedGrams:
     ``(min, max)`` one, so ``(P u)[upper_of]`` fills both triangles."""
 
     def __init__(self, s: sp.csr_matrix):
-        s = sp.csr_matrix(s)
-        s.sort_indices()
+        s = sp.csr_matrix(s).sorted_indices()  # a copy: the caller's storage order is kept
         k, n = s.shape
         self.pattern = (s.T @ s).tocsr()
         self.pattern.sort_indices()

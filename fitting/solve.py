@@ -176,7 +176,9 @@ class Problem:
     scan_index: object = None  # ClosestPoints of the scan mesh (surface-to-scan onto the mesh)
 
     def __post_init__(self):
-        self.refined_faces = np.asarray(self.plan.faces, dtype=np.int64)
+        self.refined_faces = _triangle_rows(self.plan)
+        if self.refined_faces is None:
+            self.refined_faces = np.asarray(self.plan.faces, dtype=np.int64)
         if self.refined_faces.shape[1] != 3 or np.any(self.refined_faces < 0):
             from .targets import triangulate
 
@@ -187,15 +189,30 @@ class Problem:
         self.lap_diag = np.asarray(lap.multiply(lap).sum(axis=0)).ravel()  # diag(L^T L)
         if self.scan_index is not None:
             self.scan_normals = face_normals(self.scan_index.vertices, self.scan_index.triangles)
-        s = self.plan.matrix().tocsr()
-        self.s = s  # [NR, N]
-        self.s_t = s.T.tocsr()
+        self.s = self.plan.matrix().tocsr()  # [NR, N]
         self.lap_t_lap = (lap.T @ lap).tocsr()
+
+    @functools.cached_property
+    def s_t(self):
+        """``[N, NR]`` CSR ``S^T`` (the optimistix solvers' gradient; the direct solve reads
+        ``s.T`` and never builds it)."""
+        return self.s.T.tocsr()
 
     @functools.cached_property
     def s_squared_t(self):
         """``[N, NR]`` the squares of ``S^T``'s entries (the optimistix solvers' preconditioner)."""
         return self.s.multiply(self.s).T.tocsr()
+
+
+def _triangle_rows(plan) -> np.ndarray | None:
+    """``[F, 3] int64`` a read-only view of the plan's own refined triangles (not a copy), or
+    ``None`` where it has none on the host or they are not all triangles."""
+    faces = plan.info.faces
+    if faces is None or faces[-1].uniform_arity() != 3:
+        return None
+    rows = faces[-1].corners.reshape(-1, 3)
+    rows.flags.writeable = False
+    return rows if rows.dtype == np.int64 else None
 
 
 def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: int | None, previous=None):
@@ -408,7 +425,8 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
     c = None
     for it in range(loop.max_iterations):
         start = time.perf_counter()
-        c = correspondences(problem, x, loop.search, loop.candidates, None if c is None else c["face"])
+        last, c = (None if c is None else c["face"]), None  # the last round's arrays freed before the search
+        c = correspondences(problem, x, loop.search, loop.candidates, last)
         if settings.solver == "direct":
             weights = row_weights(problem, x, c, loop)
             parts = weights.parts
