@@ -23,7 +23,6 @@ import numpy as np
 
 import subdiv_jax as sj
 from subdiv_jax.errors import OptionError, VertexCountError
-from subdiv_jax.host_plan import host_plan
 from subdiv_jax.mesh import check_vertices
 
 from . import direct, lifted, losses, solve
@@ -260,7 +259,7 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
             stops.append(dict(level=int(levels), reason=reason))
             final_plan, final_matrix = problem.plan, problem.s_lim
         # The direct solve reads the plan's host matrices and faces only: no device tables for it.
-        build = host_plan if options.solver == "direct" else sj.plan
+        build = sj.host_plan if options.solver == "direct" else sj.plan
         for i, level in enumerate(schedule):
             t0 = time.perf_counter()
             plan = build(faces_in, scheme, level, n_vertices=len(x), boundary=options.boundary)
@@ -289,7 +288,7 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
                 if reason == "time_limit":
                     final_plan, final_matrix = plan, problem.s
                     if not final:  # no time left: still return the cage at the requested level
-                        final_plan = host_plan(faces_in, scheme, levels, n_vertices=len(x), boundary=options.boundary)
+                        final_plan = sj.host_plan(faces_in, scheme, levels, n_vertices=len(x), boundary=options.boundary)
                         final_matrix = final_plan.matrix()
                     break
             final_plan, final_matrix = plan, problem.s

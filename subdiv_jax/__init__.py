@@ -13,6 +13,7 @@ from .batching import stack_plans  # noqa: E402
 from .compilation_cache import use_compilation_cache  # noqa: E402
 from .errors import SubdivError  # noqa: E402
 from .evaluator import EvalStencil, Evaluator, evaluator  # noqa: E402
+from .host_plan import HostPlan, host_plan  # noqa: E402
 from .mesh import Faces, as_faces  # noqa: E402
 from .plan import Plan, finite_checked, plan  # noqa: E402
 from .plan_file import load_plan, save_plan  # noqa: E402
@@ -45,6 +46,7 @@ __all__ = [
     "EvalStencil",
     "Evaluator",
     "Faces",
+    "HostPlan",
     "Plan",
     "Stencil",
     "SubdivError",
@@ -56,6 +58,7 @@ __all__ = [
     "errors",
     "evaluator",
     "finite_checked",
+    "host_plan",
     "limit",
     "load_plan",
     "plan",
