@@ -2,7 +2,7 @@
 
 ``sj.plan(faces, scheme, levels, bucket=True)`` rounds every shape of the plan up to a bucket:
 the vertex and face counts of every level to :func:`bucket_size` (quarter-octave steps: at most
-25% padding), every table's width to one of :data:`subdiv_jax.stencil.WIDTHS`, every overflow
+25% padding), every table's width to one of :data:`subdiv_jax.table_packing.WIDTHS`, every overflow
 list to a power of two. Meshes of similar size then give plans whose leaves have identical
 shapes, so a jitted step compiles once for all of them. The padded vertices are zero in, zero out
 (rows past a mesh's own count are exactly zero); padded faces are rows of ``-1``; each plan keeps

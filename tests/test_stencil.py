@@ -12,7 +12,8 @@ import pytest
 import scipy.sparse as sp
 
 import subdiv_jax as sj
-from subdiv_jax.stencil import Stencil, _table_to_scipy, grouped_transpose, layout
+from subdiv_jax.backward_chains import grouped_transpose
+from subdiv_jax.stencil import Stencil, _table_to_scipy, layout
 
 
 def _matrix(n_rows, n_cols, row_counts, seed=0):
