@@ -5,6 +5,7 @@ close to the plan's device arrays."""
 import io
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
@@ -42,6 +43,9 @@ def test_round_trip(tmp_path, scheme, faces, verts, options):
         np.testing.assert_array_equal(q.faces_at(level), p.faces_at(level))
     assert q.report == p.report and q.scheme == p.scheme and (q.n_in, q.n_out) == (p.n_in, p.n_out)
     assert (q.matrix() != p.matrix()).nnz == 0
+    cage = jnp.asarray(verts, jnp.float32)
+    grad = lambda plan: jax.grad(lambda c: jnp.sum(plan(c) ** 2))(cage)  # noqa: E731  (the backward tables)
+    np.testing.assert_array_equal(np.asarray(grad(q)), np.asarray(grad(p)))
     for name, table in p.params.items():
         np.testing.assert_array_equal(np.asarray(q.params[name]), np.asarray(table))
         np.testing.assert_array_equal(np.asarray(q(verts, **{name: table * 1.01})), np.asarray(p(verts, **{name: table * 1.01})))

@@ -1,7 +1,8 @@
 """The gather tables of :mod:`subdiv_jax.stencil` at every width: the unrolled blocks of 8
 columns and their remainder, the loop over blocks of tables wider than 64, the overflow list, and
 the transpose rule (rows summed in partial sums) equal to the transposed matrix, and the backward
-chains (grouped rows, split wide rows) as exact and as accurate as the one transposed table."""
+chains (runs of rows, grouped rows, split wide rows) as exact and as accurate as the one
+transposed table."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 import scipy.sparse as sp
 
 import subdiv_jax as sj
-from subdiv_jax.backward_chains import grouped_transpose
+from subdiv_jax.backward_chains import grouped_transpose, runs_transpose
 from subdiv_jax.stencil import Stencil, _table_to_scipy, layout
 
 
@@ -120,16 +121,55 @@ def test_rows_sharing_columns_get_a_grouped_backward():
     assert len(Stencil.from_scipy(_matrix(30, 60, np.full(30, 4))).backward) == 1
 
 
+def _runs_matrix(seed=10):
+    """Groups of 4 consecutive rows sharing 3-5 columns (Doo-Sabin's quads), a few of 3, one of
+    8 and one of 5 rows, an empty row, and column 0 in 12 groups (past the table's width)."""
+    rng = np.random.default_rng(seed)
+    sizes = [4] * 60 + [3, 8, 4, 5, 3]
+    rng.shuffle(sizes)
+    rows, cols, vals, r = [], [], [], 0
+    for g, size in enumerate(sizes):
+        shared = rng.choice(np.arange(1, 120), rng.integers(3, 6), replace=False)
+        if g % 5 == 0:
+            shared = np.sort(np.append(shared[1:], 0))
+        for _ in range(size):
+            rows += [r] * len(shared)
+            cols += list(shared)
+            vals += list(rng.uniform(-1, 1, len(shared)))
+            r += 1
+        r += g == 30  # an empty row
+    return sp.csr_matrix((vals, (rows, cols)), shape=(r, 120))
+
+
+def test_rows_in_runs_get_a_runs_table():
+    m = _runs_matrix()
+    s = Stencil.from_scipy(m)
+    (t,) = s.backward
+    assert t.run == 4 and t.weight_bits.shape == (120, 4 * t.width) and t.tail_row.shape[0] > 0
+    # Every slot reads whole groups of 4 rows; the 3-row groups, the 5th row of the 5 and column
+    # 0's slots past the width are overflow entries. The table holds m^T exactly.
+    assert (abs(_table_to_scipy(t) - m.T.astype(t.weight.dtype)) > 0).nnz == 0
+    _check_backward(m, s)
+    # A cotangent row that is not finite reaches only the columns of its own row.
+    g = np.zeros((m.shape[0], 3), np.float32)
+    g[5] = np.inf
+    got = np.isfinite(np.asarray(s.T(jnp.asarray(g)))).all(axis=1)
+    np.testing.assert_array_equal(got, np.asarray(m[5].todense()).reshape(-1) == 0)
+    # Groups of mixed sizes (too many overflow entries): the grouped chain.
+    assert runs_transpose(_grouped_matrix(), np.float32) is None
+
+
 def test_wide_transposed_rows_are_split():
     # 400 rows of 8 entries on 60 columns: transposed rows of about 53 entries (some past the
     # table's width: overflow entries, which go to their row's last part).
     m = _matrix(400, 60, np.full(400, 8), seed=8)
     t = m.T.tocsr()
     s = Stencil.from_scipy(m)
-    # Cut into 4 parts of a quarter of the transposed table's width (rounded up), then added.
+    # Cut into 4 parts of a quarter of the transposed table's width (rounded up), then added
+    # (each row's 4 parts read as one run of 4 rows).
     assert len(s.backward) == 2
     d, e = (_table_to_scipy(table) for table in s.backward)
-    assert s.backward[0].width == -(-layout(t)[0] // 4) and s.backward[1].width == 4
+    assert s.backward[0].width == -(-layout(t)[0] // 4) and (s.backward[1].width, s.backward[1].run) == (1, 4)
     assert s.backward[0].tail_row.shape[0] > 0 and set(e.data) == {1.0}
     assert e.shape == (60, 240) and d.shape == (240, 400)
     # Every entry of t is one entry of D times a weight 1 of E (float32 weights): exact.
@@ -141,7 +181,7 @@ def test_wide_transposed_rows_are_split():
 
 @pytest.mark.parametrize("scheme", ["doo_sabin", "loop"])
 def test_chained_backward_is_as_accurate_as_the_transposed_table(scheme):
-    # A torus of quads (Doo-Sabin: grouped backward) or its triangles (Loop: split backward).
+    # A torus of quads (Doo-Sabin: runs backward) or its triangles (Loop: split backward).
     n = 12
     i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     a, b = i * n + j, ((i + 1) % n) * n + j
@@ -151,7 +191,8 @@ def test_chained_backward_is_as_accurate_as_the_transposed_table(scheme):
     u, w = 2 * np.pi * i.reshape(-1) / n, 2 * np.pi * j.reshape(-1) / n
     cage = jnp.asarray(np.stack([(2 + np.cos(w)) * np.cos(u), (2 + np.cos(w)) * np.sin(u), np.sin(w)], -1), jnp.float32)
     p = sj.plan(faces, scheme, 3)
-    assert all(len(level.base.backward) == 2 for level in p.level_maps[1:])
+    chains = [[t.run for t in level.base.backward] for level in p.level_maps]
+    assert chains == ([[4]] * 3 if scheme == "doo_sabin" else [[1, 4]] * 3)
     g = np.random.default_rng(9).standard_normal((p.n_out, 3)).astype(np.float32)
     want = p.matrix().T @ g.astype(np.float64)
     got = np.asarray(jax.vjp(p, cage)[1](jnp.asarray(g))[0])
