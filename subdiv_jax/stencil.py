@@ -7,13 +7,13 @@ beyond ``width`` (rows of high-valence vertices) in a short overflow list that i
 data, never from an assumed maximum valence.
 
 Applying a table is ``width`` column gathers with a running sum (each one a fused, vertex-major
-gather of whole rows), read in blocks of 8 columns. ``apply`` is a JAX primitive that is linear in
+gather of whole rows; in a runs table, of ``run`` consecutive rows), read in blocks of 8 columns. ``apply`` is a JAX primitive that is linear in
 ``x``, with a transpose rule that gathers through the precomputed transposed tables (their wider
 rows summed in 4 interleaved partial sums), so no scatter is ever needed. The transpose is one
-table, or a chain of two narrow ones where that is faster (:mod:`subdiv_jax.backward_chains`): a
-table whose slots read runs of consecutive rows (Doo-Sabin's face corners), rows sharing their
-columns summed group by group first, or wide rows cut into parts that a second table adds.
-Forward mode (jvp), reverse mode of any order,
+table or a chain of two, whichever is faster (:mod:`subdiv_jax.backward_chains`): one table whose
+slots each read a run of consecutive rows (Doo-Sabin's face corners), rows sharing their columns
+summed group by group first, or wide rows cut into parts that a second table adds (a row's parts
+read as one run). Forward mode (jvp), reverse mode of any order,
 ``linear_transpose``, ``vmap`` and ``jit`` all work. All arrays are pytree leaves, so plans of the
 same sizes share one compiled program.
 
