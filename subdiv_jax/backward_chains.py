@@ -96,14 +96,17 @@ def runs_transpose(csr: sp.csr_matrix, dtype, first: np.ndarray | None = None) -
     if not len(runs) or csr.nnz - covered[np.argmin(cost)] > _RUN_TAIL * csr.nnz:
         return None
     run = int(runs[np.argmin(cost)])
-    # The slots: every (group, window of ``run`` rows, shared column), group by group.
+    # The slots: every (group, window of ``run`` rows, shared column), group by group. A group's
+    # rows have the same columns, so row ``start + i``'s entry is ``i * shared`` past row start's.
     per_group = sizes // run * shared
-    group = np.repeat(np.arange(len(first)), per_group)
-    q = np.arange(int(per_group.sum())) - np.repeat(np.cumsum(per_group) - per_group, per_group)
-    position = q % shared[group]
-    start = first[group] + q // shared[group] * run
-    column = csr.indices[csr.indptr[first[group]] + position]
-    weights = np.stack([csr.data[csr.indptr[start + i] + position] for i in range(run)], axis=1).astype(dtype)
+    group = np.repeat(np.arange(len(first), dtype=np.int32), per_group)
+    q = np.arange(int(per_group.sum()), dtype=np.int32) - np.repeat((np.cumsum(per_group) - per_group).astype(np.int32), per_group)
+    stride = shared[group]
+    window, position = np.divmod(q, stride)
+    start = first[group] + window * run
+    at = csr.indptr[start] + position
+    column = csr.indices[at]
+    weights = np.stack([csr.data[at + i * stride] for i in range(run)], axis=1).astype(dtype)
     # Rows of a group past its last whole window: their entries go to the overflow list.
     offset = np.arange(n_rows) - np.repeat(first, sizes)
     rest = np.nonzero(offset >= np.repeat(sizes // run * run, sizes))[0]
@@ -116,16 +119,17 @@ def runs_transpose(csr: sp.csr_matrix, dtype, first: np.ndarray | None = None) -
     width = choose_width(per_row, n_cols)
     slot = np.arange(len(column)) - np.repeat(np.cumsum(per_row) - per_row, per_row)
     fits = slot < width
-    index = np.full((n_cols, width), n_rows, dtype=np.int32)
-    index[column[fits], slot[fits]] = start[fits]
-    weight = np.zeros((n_cols, width, run), dtype=dtype)
-    weight[column[fits], slot[fits]] = weights[fits]
+    flat = (column * width + slot)[fits]
+    index = np.full(n_cols * width, n_rows, dtype=np.int32)
+    index[flat] = start[fits]
+    weight = np.zeros((n_cols * width, run), dtype=dtype)
+    weight[flat] = weights[fits]
     over = ~fits
     tail_row = np.concatenate([np.repeat(column[over], run), csr.indices[rest_at]])
     tail_col = np.concatenate([(start[over, None] + np.arange(run)).reshape(-1), np.repeat(rest, rest_counts)])
     tail_weight = np.concatenate([weights[over].reshape(-1), csr.data[rest_at].astype(dtype)])
     pad = bucket_length(len(tail_row)) - len(tail_row)
-    return Packed(index, weight.reshape(n_cols, width * run), np.concatenate([tail_row, np.zeros(pad, np.int64)]),
+    return Packed(index.reshape(n_cols, width), weight.reshape(n_cols, width * run), np.concatenate([tail_row, np.zeros(pad, np.int64)]),
                   np.concatenate([tail_col, np.full(pad, n_rows, np.int64)]),
                   np.concatenate([tail_weight, np.zeros(pad, dtype)]), run=run)
 
