@@ -154,8 +154,8 @@ def split_table(packed: Packed, shape: tuple[int, int], parts: int) -> list:
     width = index.shape[1] // parts
     d = Packed(index.reshape(-1, width), weight.reshape(-1, width), tail_row * parts + parts - 1, tail_col, tail_weight)
     none = np.zeros(0, np.int64)
-    e = Packed(np.arange(0, n_rows * parts, parts, dtype=np.int32)[:, None], np.ones((n_rows, parts), weight.dtype),
-               none, none, np.zeros(0, weight.dtype), run=parts)
+    e = Packed(np.arange(n_rows * parts, dtype=np.int32).reshape(n_rows, parts), np.ones((n_rows, parts), weight.dtype),
+               none, none, np.zeros(0, weight.dtype))
     return [(d, (n_rows * parts, n_cols)), (e, (n_rows, n_rows * parts))]
 
 

@@ -165,11 +165,10 @@ def test_wide_transposed_rows_are_split():
     m = _matrix(400, 60, np.full(400, 8), seed=8)
     t = m.T.tocsr()
     s = Stencil.from_scipy(m)
-    # Cut into 4 parts of a quarter of the transposed table's width (rounded up), then added
-    # (each row's 4 parts read as one run of 4 rows).
+    # Cut into 4 parts of a quarter of the transposed table's width (rounded up), then added.
     assert len(s.backward) == 2
     d, e = (_table_to_scipy(table) for table in s.backward)
-    assert s.backward[0].width == -(-layout(t)[0] // 4) and (s.backward[1].width, s.backward[1].run) == (1, 4)
+    assert s.backward[0].width == -(-layout(t)[0] // 4) and s.backward[1].width == 4
     assert s.backward[0].tail_row.shape[0] > 0 and set(e.data) == {1.0}
     assert e.shape == (60, 240) and d.shape == (240, 400)
     # Every entry of t is one entry of D times a weight 1 of E (float32 weights): exact.
@@ -192,7 +191,7 @@ def test_chained_backward_is_as_accurate_as_the_transposed_table(scheme):
     cage = jnp.asarray(np.stack([(2 + np.cos(w)) * np.cos(u), (2 + np.cos(w)) * np.sin(u), np.sin(w)], -1), jnp.float32)
     p = sj.plan(faces, scheme, 3)
     chains = [[t.run for t in level.base.backward] for level in p.level_maps]
-    assert chains == ([[4]] * 3 if scheme == "doo_sabin" else [[1, 4]] * 3)
+    assert chains == ([[4]] * 3 if scheme == "doo_sabin" else [[1, 1]] * 3)
     g = np.random.default_rng(9).standard_normal((p.n_out, 3)).astype(np.float32)
     want = p.matrix().T @ g.astype(np.float64)
     got = np.asarray(jax.vjp(p, cage)[1](jnp.asarray(g))[0])
