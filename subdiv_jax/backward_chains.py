@@ -79,10 +79,11 @@ def grouped_transpose(csr: sp.csr_matrix, first: np.ndarray | None = None) -> tu
 def runs_transpose(csr: sp.csr_matrix, dtype, first: np.ndarray | None = None) -> Packed | None:
     """``S^T [n_in, n_out]`` as a runs table: each slot reads ``run`` consecutive rows of the
     cotangent, one whole group of :func:`groups` (a Doo-Sabin face's 4 corners), with their
-    ``run`` weights. ``run`` is the group size giving the fewest slots and overflow entries; groups longer than it give
-    several slots, the rows left over go to the overflow list as single entries. ``None`` where
-    more than :data:`_RUN_TAIL` of the entries would. Slots of a row in column order; padded slots
-    start at ``n_out`` (``run`` zero rows there). ``first``: the groups, if known."""
+    ``run`` weights. ``run`` is the group size giving the fewest slots and overflow entries;
+    groups longer than it give several slots, the rows left over go to the overflow list as
+    single entries. ``None`` where more than :data:`_RUN_TAIL` of the entries would. Slots of a
+    row in column order; padded slots start at ``n_out`` (``run`` zero rows there). ``first``:
+    the groups, if known."""
     first = groups(csr) if first is None else first
     if first is None:
         return None
