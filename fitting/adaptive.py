@@ -144,7 +144,7 @@ def vertex_errors(target: Target, result: FitResult, scheme: str, levels: int) -
     """Error charged to every cage vertex (fractions of the diagonal; see the module docstring)."""
     faces = result.faces
     n = len(result.vertices)
-    plan = sj.plan(faces, scheme, levels, n_vertices=n, boundary=result.report["options"]["boundary"])
+    plan = sj.host_plan(faces, scheme, levels, n_vertices=n, boundary=result.report["options"]["boundary"])
     s = plan.matrix().tocsr()
     owner = _row_argmax(s)  # refined vertex -> cage vertex with the largest weight
     diag = target.diagonal

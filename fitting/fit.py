@@ -245,7 +245,7 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
         if options.method == "lifted":
             schedule = []  # one solve on the limit surface; levels only shape the written surface
             t0 = time.perf_counter()
-            plan = sj.plan(faces_in, scheme, levels, n_vertices=len(x), boundary=options.boundary)
+            plan = sj.host_plan(faces_in, scheme, levels, n_vertices=len(x), boundary=options.boundary)
             if plan.n_in != len(x):
                 raise VertexCountError(f"the cage faces need {plan.n_in} vertices, got {len(x)}")
             problem = lifted.LiftedProblem(
