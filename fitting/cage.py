@@ -91,12 +91,8 @@ def decimate(vertices, faces, n_vertices: int, *, rounds: int = 4) -> tuple[np.n
     vertices than asked for; it is then as small as the collapses allow.
     """
     import pymeshlab
-    import trimesh
 
-    v = np.asarray(vertices, dtype=np.float64)
-    f = triangulate(faces)
-    mesh = trimesh.Trimesh(v, f, process=True, validate=False)  # merges coincident vertices
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces, np.int64)
+    v, f = merge_coincident(vertices, triangulate(faces))
     _, n_edges, _ = _edges_of(f)
     chi = len(v) - n_edges + len(f)
     meshes = pymeshlab.MeshSet()
@@ -115,6 +111,31 @@ def decimate(vertices, faces, n_vertices: int, *, rounds: int = 4) -> tuple[np.n
         faces_now, target = nf, nf - round((nv - n_vertices) * nf / nv)
     out = meshes.current_mesh()
     return repair(out.vertex_matrix(), out.face_matrix())
+
+
+#: Coordinates that agree when rounded to this many decimals are one vertex (:func:`merge_coincident`).
+MERGE_DIGITS = 8
+
+
+def merge_coincident(vertices, triangles) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices [V', 3] float64, triangles [F, 3] int64)``: the vertices that the triangles use,
+    those whose coordinates agree to :data:`MERGE_DIGITS` decimals merged into the first of them,
+    in the order of their first appearance. The result of ``trimesh.Trimesh(vertices, triangles,
+    process=True, validate=False)`` on finite vertices (the tests compare them), without importing
+    trimesh (0.3-0.5 s of a ``subdiv fit``)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    used = np.zeros(len(v), dtype=bool)
+    used[t] = True
+    kept = np.flatnonzero(used)
+    key = np.round(v[kept] * 10**MERGE_DIGITS).astype(np.int64)
+    _, first, group = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # groups by their first vertex
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    new_index = np.zeros(len(v), dtype=np.int64)
+    new_index[kept] = rank[group.reshape(-1)]
+    return v[kept[first[order]]], new_index[t]
 
 
 def cage_from_points(points, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
@@ -417,8 +438,6 @@ def _drop_small_components(v, f):
 def _fix_winding(v, f):
     """Consistent orientation (``trimesh.repair.fix_winding`` on the triangle fans; a polygon
     is reversed when its first triangle was)."""
-    import trimesh
-
     try:
         sj.build_topology(sj.as_faces(f, len(v)))
         return f
@@ -426,6 +445,8 @@ def _fix_winding(v, f):
         pass
     except SubdivError:
         return f
+    import trimesh  # only here: its import is a third of a second
+
     tris = np.stack([f[:, [0, j, j + 1]] for j in range(1, f.shape[1] - 1)], axis=1)  # [F, k-2, 3]
     owner = np.repeat(np.arange(len(f)), f.shape[1] - 2)
     tris = tris.reshape(-1, 3)

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cage import decimate, manifold_problem, repair, topology_counts
+from .cage import decimate, manifold_problem, merge_coincident, repair, topology_counts
 from .errors import CageError
 from .targets import triangulate
 
@@ -52,10 +52,7 @@ def quad_cage(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarray]
     Raises:
         CageError: no cage could be made either way.
     """
-    import trimesh
-
-    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), triangulate(faces), process=True, validate=False)
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces, np.int64)
+    v, f = merge_coincident(vertices, triangulate(faces))
     want = _topology(f, len(v))
     retopology = None
     try:
