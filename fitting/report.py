@@ -25,7 +25,7 @@ import numpy as np
 from subdiv_jax.io import atomic_output
 
 from .correspond import ClosestPoints
-from .targets import Target, from_mesh
+from .targets import Target, sample_surface, triangulate
 
 #: Surface samples for the surface-to-scan errors (at least this many, or as many as scan points).
 MIN_SURFACE_SAMPLES = 20_000
@@ -39,7 +39,7 @@ def measure(target: Target, vertices: np.ndarray, triangles: np.ndarray, *, seed
     diag = target.diagonal
     t2s = ClosestPoints(vertices, triangles).query(target.points).distance
     n = max(MIN_SURFACE_SAMPLES, len(target.points))
-    samples = from_mesh(vertices, triangles, samples=n, seed=seed).points
+    samples, _ = sample_surface(np.asarray(vertices, dtype=np.float64), triangulate(triangles), n, seed)
     if target.mesh is not None:
         index = scan_index or ClosestPoints(*target.mesh)
         s2t = index.query(samples).distance
@@ -89,7 +89,6 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     PNG and the text.
     """
     from . import render
-    from .targets import triangulate
 
     diag = target.diagonal
     pts = np.asarray(target.points)

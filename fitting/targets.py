@@ -122,18 +122,28 @@ def from_mesh(vertices, faces, *, samples: int = DEFAULT_SAMPLES, seed: int = 0,
         raise EmptyTargetError(f"{name}: the mesh has no faces")
     if tri.min() < 0 or tri.max() >= len(v):
         raise OptionError(f"{name}: a face refers to a vertex that does not exist")
+    points, face = sample_surface(v, tri, int(samples), seed, name=name)
+    normals = face_normals(v, tri)[face]
+    return Target(points=points, normals=normals, mesh=(v, tri), name=name)
+
+
+def sample_surface(v: np.ndarray, tri: np.ndarray, samples: int, seed: int, *, name: str = "mesh"):
+    """``(points [samples, 3], their triangles [samples])``: area-uniform samples of the triangles
+    ``tri [F, 3]`` of the vertices ``v [V, 3]`` (float64), the draws of :func:`from_mesh`.
+
+    Raises:
+        EmptyTargetError: zero total area.
+    """
     area = 0.5 * np.linalg.norm(np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]]), axis=1)
     total = float(area.sum())
     if not total > 0:
         raise EmptyTargetError(f"{name}: the mesh has no area to sample")
     rng = np.random.default_rng(seed)
-    face = rng.choice(len(tri), size=int(samples), p=area / total)
+    face = rng.choice(len(tri), size=samples, p=area / total)
     r1, r2 = rng.random(samples), rng.random(samples)
     s = np.sqrt(r1)
     w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    points = np.einsum("mi,mij->mj", w, v[tri[face]])
-    normals = face_normals(v, tri)[face]
-    return Target(points=points, normals=normals, mesh=(v, tri), name=name)
+    return np.einsum("mi,mij->mj", w, v[tri[face]]), face
 
 
 def load_target(path, *, samples: int = DEFAULT_SAMPLES, seed: int = 0) -> Target:
@@ -190,9 +200,11 @@ def estimate_normals(points: np.ndarray, k: int = NORMAL_NEIGHBOURS) -> np.ndarr
 
 def triangulate(faces) -> np.ndarray:
     """``[F, k]`` faces (``-1``-padded for mixed polygons) as triangle fans ``[T, 3]``."""
-    f = np.asarray(faces, dtype=np.int64)
+    f = np.array(faces, dtype=np.int64)  # a copy: the result is the caller's
     if f.ndim != 2 or f.shape[1] < 3:
         raise OptionError(f"faces must be an [F, k] array with k >= 3, got shape {f.shape}")
+    if f.shape[1] == 3 and (f >= 0).all():
+        return f  # triangles already: their own fans
     tris = [f[:, [0, j, j + 1]] for j in range(1, f.shape[1] - 1)]
     tris = np.stack(tris, axis=1).reshape(-1, 3)
     return tris[(tris >= 0).all(axis=1)]

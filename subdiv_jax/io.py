@@ -24,6 +24,7 @@ import numpy as np
 
 from .errors import EmptyMeshError, MeshFileError, NonFiniteError
 from .mesh import check_vertices
+from .numtext import integer_rows
 
 #: Extensions :func:`load_mesh` reads.
 LOAD_FORMATS = ("obj", "ply", "off", "stl", "glb")
@@ -238,8 +239,7 @@ def _write_obj(fh, vertices: np.ndarray, faces: np.ndarray) -> None:
     fh.write(((f"v %.{digits}g %.{digits}g %.{digits}g\n" * len(vertices)) % tuple(vertices.ravel().tolist())).encode())
     faces = faces.astype(np.int64)
     if np.all(faces >= 0):
-        k = faces.shape[1]
-        fh.write(((("f" + " %d" * k + "\n") * len(faces)) % tuple((faces + 1).ravel().tolist())).encode())
+        fh.write(integer_rows(b"f", faces + 1))  # the bytes of "f %d %d %d\n" % row, in numpy
     else:
         fh.write("".join("f " + " ".join(str(i + 1) for i in row if i >= 0) + "\n" for row in faces).encode())
 
