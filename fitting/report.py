@@ -105,8 +105,11 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     frame = render.view(10.0)
     half = 1.02 * float(max(np.abs(sv @ frame[:2].T).max(), np.abs(cv @ frame[:2].T).max()))
     to_px = lambda p: render.to_pixels(p, frame, half, PANEL)  # noqa: E731
-    sf = sf[_facing_the_viewer(sv[sf])]  # back faces cannot be seen: half the work
-    face, depth = render.triangles(to_px(sv[sf]), PANEL)
+    tris = sv[sf]
+    n = _normals(tris)
+    front = _facing_the_viewer(tris, n)  # back faces cannot be seen: half the work
+    sf, tris, n = sf[front], tris[front], n[front]
+    face, depth = render.triangles(to_px(tris), PANEL)
     seen = np.unique(face[face >= 0])
     cen = np.asarray(surface_vertices, dtype=np.float64)[sf[seen]].mean(axis=1)
     if target.mesh is not None:
@@ -117,7 +120,7 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     vmax = float(max(np.quantile(err, 0.995) if len(err) else 0, np.quantile(seen_err, 0.995) if len(seen_err) else 0, 1e-12))
     face_err = np.zeros(len(sf))
     face_err[seen] = seen_err
-    shade = _shade(sv[sf])
+    shade = _shade(n)
     hit = face >= 0
     margin = 0.015 * PANEL  # pixels of depth: what lies this far behind the surface is hidden
 
@@ -176,11 +179,16 @@ def _compose(panels, vmax: float, title: str):
 _EYE = np.array([0.0, -np.cos(np.radians(10.0)), np.sin(np.radians(10.0))])
 
 
-def _facing_the_viewer(tris: np.ndarray) -> np.ndarray:
-    """Mask of the triangles ``[F, 3, 3]`` (view coordinates) that can be seen: back faces are
-    culled, the outside told by the sign of the enclosed volume. A surface that encloses almost
-    nothing (an open sheet) is kept whole."""
-    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+def _normals(tris: np.ndarray) -> np.ndarray:
+    """``[F, 3]`` the (area-weighted) normals of triangles ``[F, 3, 3]``."""
+    return np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+
+
+def _facing_the_viewer(tris: np.ndarray, n: np.ndarray | None = None) -> np.ndarray:
+    """Mask of the triangles ``[F, 3, 3]`` (view coordinates; ``n``: their :func:`_normals`) that
+    can be seen: back faces are culled, the outside told by the sign of the enclosed volume. A
+    surface that encloses almost nothing (an open sheet) is kept whole."""
+    n = _normals(tris) if n is None else n
     volume = np.einsum("ij,ij->", tris[:, 0], n) / 6.0
     extent = np.ptp(tris.reshape(-1, 3), axis=0)
     if abs(volume) < 1e-3 * np.prod(extent):
@@ -210,10 +218,10 @@ def _edges(faces) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
-def _shade(tris: np.ndarray) -> np.ndarray:
-    """Lambert shading in ``[0, 1]`` of triangles ``[F, 3, 3]`` (light from the viewer, above)."""
-    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+def _shade(n: np.ndarray) -> np.ndarray:
+    """Lambert shading in ``[0, 1]`` of triangles with :func:`_normals` ``n [F, 3]`` (light from the
+    viewer, above)."""
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     light = np.array([0.3, -1.0, 0.6])
     light /= np.linalg.norm(light)
     return 0.25 + 0.75 * np.abs(n @ light)

@@ -246,3 +246,20 @@ def test_repair_of_polygons_splits_a_bowtie_and_drops_repeated_corners():
     assert cage.manifold_problem(rf, len(rv)) is None
     assert rf.shape == (12, 4) and len(rv) == 16  # the shared vertex split in two
     assert cage.topology_counts(rf, len(rv))["components"] == 2
+
+
+def test_merge_coincident_is_trimeshs_processing():
+    """The vertices, their order and the faces of trimesh's ``process=True`` (what the cages
+    started from), on a shuffled triangle soup with near-duplicates and unused vertices."""
+    v, f = load_mesh(SPOT)
+    rng = np.random.default_rng(0)
+    soup = v[f.reshape(-1)] + rng.choice([0.0, 1e-10, -3e-9, 2e-8], size=(f.size, 3))
+    order = rng.permutation(len(soup))
+    soup_v = np.concatenate([soup[order], rng.normal(size=(5, 3))])
+    soup_f = np.argsort(order)[np.arange(f.size)].reshape(-1, 3)
+    for vertices, faces in ((v, f), (soup_v, soup_f)):
+        m = trimesh.Trimesh(vertices, faces, process=True, validate=False)
+        mv, mf = cage.merge_coincident(vertices, faces)
+        assert len(mv) < len(vertices) or vertices is v
+        np.testing.assert_array_equal(mv, np.asarray(m.vertices))
+        np.testing.assert_array_equal(mf, np.asarray(m.faces))
