@@ -173,16 +173,19 @@ def _check_outdir(out: Path) -> None:
 
 
 def _write_outputs(out: Path, target, result) -> None:
-    """All four files into a temporary directory beside ``out``, then moved into ``out``."""
-    from subdiv_jax.io import save_mesh
+    """All four files into a temporary directory beside ``out``, then moved into ``out``. The two
+    OBJ files are written on a thread of :func:`fitting.threads.pool` while this one draws the
+    picture (numpy releases the GIL in its loops, the OBJ writer between chunks of rows)."""
+    from concurrent.futures import wait
 
     from .report import save_png
+    from .threads import pool
 
     parent = out.resolve().parent
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+    meshes = None
     try:
-        save_mesh(tmp / "cage.obj", result.vertices, result.faces)
-        save_mesh(tmp / "surface.obj", result.surface_vertices, result.surface_faces)
+        meshes = pool().submit(_write_meshes, tmp, result)
         with open(tmp / "report.json", "w") as fh:
             json.dump(_json(result.report), fh, indent=1)
             fh.write("\n")
@@ -192,6 +195,7 @@ def _write_outputs(out: Path, target, result) -> None:
             result.surface_faces, result.per_point,
             title=f"{target.name}: chamfer {m['chamfer']:.2e}, hausdorff {m['hausdorff']:.2e} of the diagonal",
         )
+        meshes.result()  # the writer's error, if any, is raised here
         if not out.exists():
             os.replace(tmp, out)
             tmp = None
@@ -199,8 +203,18 @@ def _write_outputs(out: Path, target, result) -> None:
             for name in OUTPUT_FILES:
                 os.replace(tmp / name, out / name)
     finally:
+        if meshes is not None:
+            wait([meshes])  # nothing is left writing into a directory about to go
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _write_meshes(tmp: Path, result) -> None:
+    """``cage.obj`` and ``surface.obj`` of ``result`` into the directory ``tmp``."""
+    from subdiv_jax.io import save_mesh
+
+    save_mesh(tmp / "cage.obj", result.vertices, result.faces)
+    save_mesh(tmp / "surface.obj", result.surface_vertices, result.surface_faces)
 
 
 def _json(obj):

@@ -190,7 +190,8 @@ def _facing_the_viewer(tris: np.ndarray, n: np.ndarray | None = None) -> np.ndar
     surface that encloses almost nothing (an open sheet) is kept whole."""
     n = _normals(tris) if n is None else n
     volume = np.einsum("ij,ij->", tris[:, 0], n) / 6.0
-    extent = np.ptp(tris.reshape(-1, 3), axis=0)
+    corners = tris.reshape(-1, 3).T.copy()  # [3, 3F]: numpy reduces contiguous rows fast, narrow columns slowly
+    extent = corners.max(axis=1) - corners.min(axis=1)
     if abs(volume) < 1e-3 * np.prod(extent):
         return np.ones(len(tris), dtype=bool)
     facing = np.sign(volume) * (n @ _EYE)

@@ -343,3 +343,27 @@ def test_garbage_binary_mesh_file_is_named_not_a_missing_module(tmp_path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("subdiv: error:") and "module" not in err[0]
     assert not (tmp_path / "o.obj").exists()
+
+
+def test_obj_face_rows_are_pythons_d():
+    from subdiv_jax.numtext import integer_rows
+
+    rng = np.random.default_rng(0)
+    for a in (rng.integers(1, 400_000, size=(5000, 3)), np.array([[0, 9, 10, 99], [100, 9999, 10000, 123456789012]]),
+              np.zeros((2, 3), dtype=np.int64)):
+        k = a.shape[1]
+        assert integer_rows(b"f", a) == ((("f" + " %d" * k + "\n") * len(a)) % tuple(a.ravel().tolist())).encode()
+    with pytest.raises(ValueError):
+        integer_rows(b"f", np.array([[1, -1, 2]]))
+
+
+def test_obj_vertex_rows_in_chunks(tmp_path, monkeypatch):
+    from subdiv_jax import io
+
+    v = np.random.default_rng(1).normal(size=(70, 3))
+    f = np.array([[0, 1, 2], [2, 1, 3]])
+    save_mesh(tmp_path / "whole.obj", v, f)
+    monkeypatch.setattr(io, "_OBJ_ROWS", 16)
+    save_mesh(tmp_path / "chunks.obj", v, f)
+    assert (tmp_path / "whole.obj").read_bytes() == (tmp_path / "chunks.obj").read_bytes()
+    np.testing.assert_array_equal(load_mesh(tmp_path / "chunks.obj")[0], v)
