@@ -151,16 +151,24 @@ def _project_chunk(p, a, b, c):
     return np.stack(w), best
 
 
+def _gram(corners: np.ndarray):
+    """``(e1, e2, d00, d01, d11, det, flat)`` of triangles ``corners [M, 3, 3]``: the edges from
+    the first corner, their Gram matrix and determinant, and which triangles are too degenerate
+    for barycentric coordinates."""
+    a = corners[:, 0]
+    e1, e2 = corners[:, 1] - a, corners[:, 2] - a
+    d00, d01, d11 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    det = d00 * d11 - d01 * d01
+    return e1, e2, d00, d01, d11, det, ~(det > 1e-12 * d00 * d11)
+
+
 def _barycentric(q: np.ndarray, corners: np.ndarray):
     """``(bary [M, 3], flat [M])``: the barycentric coordinates of points ``q [M, 3]`` lying on
     triangles ``corners [M, 3, 3]`` (clipped to the triangle), and which triangles are too
     degenerate for them."""
-    a = corners[:, 0]
-    e1, e2, d = corners[:, 1] - a, corners[:, 2] - a, q - a
-    d00, d01, d11 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    e1, e2, d00, d01, d11, det, flat = _gram(corners)
+    d = q - corners[:, 0]
     r0, r1 = (d * e1).sum(1), (d * e2).sum(1)
-    det = d00 * d11 - d01 * d01
-    flat = ~(det > 1e-12 * d00 * d11)
     det = np.where(flat, 1.0, det)
     s = np.clip((d11 * r0 - d01 * r1) / det, 0.0, 1.0)
     t = np.clip((d00 * r1 - d01 * r0) / det, 0.0, 1.0)
@@ -211,14 +219,7 @@ class ClosestPoints:
                 raise FitError(f"closest points asked for {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
             return self._bvh_query(p, within)
         if search == "exact":
-            if self._aabb is None:
-                import igl
-
-                self._aabb = igl.AABB()
-                self._aabb.init(self.vertices, self.triangles)
-            d2, face, closest = self._aabb.squared_distance(self.vertices, self.triangles, p)
-            face = np.asarray(face, dtype=np.int64)
-            d2 = np.maximum(np.asarray(d2, dtype=np.float64), 0.0)
+            d2, face, closest = self._exact(p)
             corners = self.vertices[self.triangles[face]]
             bary, flat = _barycentric(np.asarray(closest), corners)
             if flat.any():  # degenerate triangles: their nearest edge point
@@ -241,6 +242,27 @@ class ClosestPoints:
             bary[s:e], d2[s:e] = _project(p[s:e], corners)
             closest[s:e] = np.einsum("mi,mij->mj", bary[s:e], corners)
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
+
+    def distances(self, points) -> np.ndarray:
+        """``[M]`` the distances of the exact :meth:`query` of ``points [M, 3]``, without the
+        footpoints (what the report measures)."""
+        p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        d2, face, _ = self._exact(p)
+        corners = self.vertices[self.triangles[face]]
+        flat = _gram(corners)[-1]
+        if flat.any():  # degenerate triangles: their nearest edge point, as in query
+            d2[flat] = _project(p[flat], corners[flat])[1]
+        return np.sqrt(d2)
+
+    def _exact(self, p):
+        """libigl's ``(squared distances [M] >= 0, triangles [M], closest points [M, 3])``."""
+        if self._aabb is None:
+            import igl
+
+            self._aabb = igl.AABB()
+            self._aabb.init(self.vertices, self.triangles)
+        d2, face, closest = self._aabb.squared_distance(self.vertices, self.triangles, p)
+        return np.maximum(np.asarray(d2, dtype=np.float64), 0.0), np.asarray(face, dtype=np.int64), closest
 
     def _bvh_faces(self, p, within=None) -> np.ndarray:
         """``[M]`` the triangle fcpw's float32 tree finds closest to each of ``p [M, 3]``,

@@ -37,12 +37,12 @@ def measure(target: Target, vertices: np.ndarray, triangles: np.ndarray, *, seed
     target's coordinates divided by its diagonal). Returns ``(metrics, per_point)`` where
     ``per_point`` holds the distance arrays (for pictures)."""
     diag = target.diagonal
-    t2s = ClosestPoints(vertices, triangles).query(target.points).distance
+    t2s = ClosestPoints(vertices, triangles).distances(target.points)
     n = max(MIN_SURFACE_SAMPLES, len(target.points))
     samples, _ = sample_surface(np.asarray(vertices, dtype=np.float64), triangulate(triangles), n, seed)
     if target.mesh is not None:
         index = scan_index or ClosestPoints(*target.mesh)
-        s2t = index.query(samples).distance
+        s2t = index.distances(samples)
     else:
         s2t = cloud_distance(target, samples)
     t2s_rms = float(np.sqrt(np.mean(t2s**2))) / diag
@@ -114,7 +114,7 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     cen = np.asarray(surface_vertices, dtype=np.float64)[sf[seen]].mean(axis=1)
     if target.mesh is not None:
         index = scan_index or ClosestPoints(*target.mesh)
-        seen_err = index.query(cen).distance / diag
+        seen_err = index.distances(cen) / diag
     else:
         seen_err = cloud_distance(target, cen) / diag
     vmax = float(max(np.quantile(err, 0.995) if len(err) else 0, np.quantile(seen_err, 0.995) if len(seen_err) else 0, 1e-12))
