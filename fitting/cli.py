@@ -124,27 +124,32 @@ def run(args: argparse.Namespace) -> int:
             quads = SCHEMES[args.scheme].ARITY is None  # a polygon scheme: start from quads
             cage_v, cage_f = cage_mod.initial_cage(target, n, quads=quads)
             where = None
+        outputs = _Outputs(out)
         try:
-            if args.tolerance is not None:
-                result = adaptive.fit_to_tolerance(
-                    target, cage_v, cage_f, args.scheme, args.levels, tolerance=args.tolerance,
-                    max_cage_vertices=args.max_cage, options=options, progress=progress,
-                    on_round=None if progress is None else progress.round,
-                )
-            else:
-                result = fit(target, cage_v, cage_f, args.scheme, args.levels, options=options, progress=progress)
-        except Exception as e:
-            from subdiv_jax.errors import SubdivError
+            try:
+                if args.tolerance is not None:
+                    result = adaptive.fit_to_tolerance(
+                        target, cage_v, cage_f, args.scheme, args.levels, tolerance=args.tolerance,
+                        max_cage_vertices=args.max_cage, options=options, progress=progress,
+                        on_round=None if progress is None else progress.round,
+                    )
+                else:
+                    result = fit(target, cage_v, cage_f, args.scheme, args.levels, options=options,
+                                 progress=progress, on_surface=outputs.write_meshes)
+            except Exception as e:
+                from subdiv_jax.errors import SubdivError
 
-            if where is not None and isinstance(e, SubdivError):
-                raise type(e)(f"{where}: {e}") from None
-            raise
+                if where is not None and isinstance(e, SubdivError):
+                    raise type(e)(f"{where}: {e}") from None
+                raise
+            finally:
+                if progress is not None:
+                    progress.close()
+            result.report["scan_file"] = str(scan)
+            result.report["total_seconds"] = time.perf_counter() - start
+            outputs.finish(target, result)
         finally:
-            if progress is not None:
-                progress.close()
-        result.report["scan_file"] = str(scan)
-        result.report["total_seconds"] = time.perf_counter() - start
-        _write_outputs(out, target, result)
+            outputs.close()
     if not args.quiet:
         m = result.report["metrics"]
         print(
@@ -172,20 +177,35 @@ def _check_outdir(out: Path) -> None:
         raise MeshFileError(f"{out}: cannot write: directory {str(parent)!r} does not exist")
 
 
-def _write_outputs(out: Path, target, result) -> None:
-    """All four files into a temporary directory beside ``out``, then moved into ``out``. The two
-    OBJ files are written on a thread of :func:`fitting.threads.pool` while this one draws the
-    picture (numpy releases the GIL in its loops, the OBJ writer between chunks of rows)."""
-    from concurrent.futures import wait
+class _Outputs:
+    """The four files, written into a temporary directory beside ``out`` and moved into ``out``
+    once all are complete (:meth:`finish`); :meth:`close` removes what a failed run left there.
 
-    from .report import save_png
-    from .threads import pool
+    The two OBJ files are written on a thread of :func:`fitting.threads.pool` from the moment
+    the fit hands over its meshes (:meth:`write_meshes`, before it measures the errors): the
+    measure's libigl searches release the GIL, numpy's loops in the picture do too, and the
+    OBJ writer takes it one chunk of rows at a time.
+    """
 
-    parent = out.resolve().parent
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-    meshes = None
-    try:
-        meshes = pool().submit(_write_meshes, tmp, result)
+    def __init__(self, out: Path):
+        self.out = out
+        self.tmp: Path | None = None
+        self.meshes = None
+
+    def write_meshes(self, cage_vertices, cage_faces, surface_vertices, surface_faces) -> None:
+        """Start writing ``cage.obj`` and ``surface.obj`` (on another thread)."""
+        from .threads import pool
+
+        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.tmp-", dir=self.out.resolve().parent))
+        self.meshes = pool().submit(_write_meshes, self.tmp, cage_vertices, cage_faces, surface_vertices, surface_faces)
+
+    def finish(self, target, result) -> None:
+        """Write ``report.json`` and ``report.png``, wait for the meshes, move all into place."""
+        from .report import save_png
+
+        if self.meshes is None:  # no fit handed them over (tolerance mode): now
+            self.write_meshes(result.vertices, result.faces, result.surface_vertices, result.surface_faces)
+        tmp, out = self.tmp, self.out
         with open(tmp / "report.json", "w") as fh:
             json.dump(_json(result.report), fh, indent=1)
             fh.write("\n")
@@ -195,26 +215,30 @@ def _write_outputs(out: Path, target, result) -> None:
             result.surface_faces, result.per_point,
             title=f"{target.name}: chamfer {m['chamfer']:.2e}, hausdorff {m['hausdorff']:.2e} of the diagonal",
         )
-        meshes.result()  # the writer's error, if any, is raised here
+        self.meshes.result()  # the writer's error, if any, is raised here
         if not out.exists():
             os.replace(tmp, out)
-            tmp = None
+            self.tmp = None
         else:
             for name in OUTPUT_FILES:
                 os.replace(tmp / name, out / name)
-    finally:
-        if meshes is not None:
-            wait([meshes])  # nothing is left writing into a directory about to go
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+
+    def close(self) -> None:
+        """Wait for the mesh writer, then remove the temporary directory if it is still there."""
+        from concurrent.futures import wait
+
+        if self.meshes is not None:
+            wait([self.meshes])  # nothing is left writing into a directory about to go
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-def _write_meshes(tmp: Path, result) -> None:
-    """``cage.obj`` and ``surface.obj`` of ``result`` into the directory ``tmp``."""
+def _write_meshes(tmp: Path, cage_vertices, cage_faces, surface_vertices, surface_faces) -> None:
+    """``cage.obj`` and ``surface.obj`` into the directory ``tmp``."""
     from subdiv_jax.io import save_mesh
 
-    save_mesh(tmp / "cage.obj", result.vertices, result.faces)
-    save_mesh(tmp / "surface.obj", result.surface_vertices, result.surface_faces)
+    save_mesh(tmp / "cage.obj", cage_vertices, cage_faces)
+    save_mesh(tmp / "surface.obj", surface_vertices, surface_faces)
 
 
 def _json(obj):
