@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
             quads = SCHEMES[args.scheme].ARITY is None  # a polygon scheme: start from quads
             cage_v, cage_f = cage_mod.initial_cage(target, n, quads=quads)
             where = None
-        outputs = _Outputs(out)
+        outputs = _Outputs(out, target)
         try:
             try:
                 if args.tolerance is not None:
@@ -147,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
                     progress.close()
             result.report["scan_file"] = str(scan)
             result.report["total_seconds"] = time.perf_counter() - start
-            outputs.finish(target, result)
+            outputs.finish(result)
         finally:
             outputs.close()
     if not args.quiet:
@@ -181,25 +181,30 @@ class _Outputs:
     """The four files, written into a temporary directory beside ``out`` and moved into ``out``
     once all are complete (:meth:`finish`); :meth:`close` removes what a failed run left there.
 
-    The two OBJ files are written on a thread of :func:`fitting.threads.pool` from the moment
-    the fit hands over its meshes (:meth:`write_meshes`, before it measures the errors): the
-    measure's libigl searches release the GIL, numpy's loops in the picture do too, and the
-    OBJ writer takes it one chunk of rows at a time.
+    From the moment the fit hands over its meshes (:meth:`write_meshes`, before it measures the
+    errors), the two threads of :func:`fitting.threads.pool` write the two OBJ files and draw
+    what of the picture does not depend on the errors (:func:`fitting.report.picture_view`):
+    the measure's libigl searches release the GIL, numpy's loops do too, and the OBJ writer
+    takes it one chunk of rows at a time.
     """
 
-    def __init__(self, out: Path):
+    def __init__(self, out: Path, target):
         self.out = out
+        self.target = target
         self.tmp: Path | None = None
-        self.meshes = None
+        self.meshes = self.view = None
 
     def write_meshes(self, cage_vertices, cage_faces, surface_vertices, surface_faces) -> None:
-        """Start writing ``cage.obj`` and ``surface.obj`` (on another thread)."""
+        """Start writing ``cage.obj`` and ``surface.obj`` and drawing the picture's view (on the
+        pool's threads)."""
+        from .report import picture_view
         from .threads import pool
 
         self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.tmp-", dir=self.out.resolve().parent))
         self.meshes = pool().submit(_write_meshes, self.tmp, cage_vertices, cage_faces, surface_vertices, surface_faces)
+        self.view = pool().submit(picture_view, self.target, cage_vertices, cage_faces, surface_vertices, surface_faces)
 
-    def finish(self, target, result) -> None:
+    def finish(self, result) -> None:
         """Write ``report.json`` and ``report.png``, wait for the meshes, move all into place."""
         from .report import save_png
 
@@ -211,9 +216,9 @@ class _Outputs:
             fh.write("\n")
         m = result.report["metrics"]
         save_png(
-            tmp / "report.png", target, result.vertices, result.faces, result.surface_vertices,
-            result.surface_faces, result.per_point,
-            title=f"{target.name}: chamfer {m['chamfer']:.2e}, hausdorff {m['hausdorff']:.2e} of the diagonal",
+            tmp / "report.png", self.target, result.vertices, result.faces, result.surface_vertices,
+            result.surface_faces, result.per_point, view=self.view.result(),
+            title=f"{self.target.name}: chamfer {m['chamfer']:.2e}, hausdorff {m['hausdorff']:.2e} of the diagonal",
         )
         self.meshes.result()  # the writer's error, if any, is raised here
         if not out.exists():
@@ -224,11 +229,11 @@ class _Outputs:
                 os.replace(tmp / name, out / name)
 
     def close(self) -> None:
-        """Wait for the mesh writer, then remove the temporary directory if it is still there."""
+        """Wait for the pool's work, then remove the temporary directory if it is still there."""
         from concurrent.futures import wait
 
         if self.meshes is not None:
-            wait([self.meshes])  # nothing is left writing into a directory about to go
+            wait([self.meshes, self.view])  # nothing is left writing into a directory about to go
         if self.tmp is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
 
