@@ -75,6 +75,13 @@ def test_closest_points_exact_against_brute_force():
     assert np.allclose(np.einsum("mi,mij->mj", fp.bary, v[t[fp.face]]), fp.points, atol=1e-12)
     assert np.all(fp.bary >= -1e-12) and np.allclose(fp.bary.sum(1), 1)
     assert np.allclose(np.linalg.norm(p - fp.points, axis=1), fp.distance, atol=1e-12)
+    # distances: the exact query's, bit for bit, also where the nearest triangle is degenerate
+    np.testing.assert_array_equal(correspond.ClosestPoints(v, t).distances(p), fp.distance)
+    flat_v = np.concatenate([v, v[t[:5, :2]].mean(axis=1)])  # zero-area triangles on edges
+    flat_t = np.concatenate([t, np.stack([t[:5, 0], t[:5, 1], len(v) + np.arange(5)], axis=1)])
+    near = v[t[:5, :2]].mean(axis=1) + 1e-3
+    flat_index = correspond.ClosestPoints(flat_v, flat_t)
+    np.testing.assert_array_equal(flat_index.distances(near), flat_index.query(near).distance)
     # candidates: exact with every triangle a candidate, never nearer than exact with one
     every = correspond.ClosestPoints(v, t, k=len(t)).query(p, search="candidates")
     np.testing.assert_allclose(every.distance, fp.distance, atol=1e-12)
