@@ -124,32 +124,27 @@ def run(args: argparse.Namespace) -> int:
             quads = SCHEMES[args.scheme].ARITY is None  # a polygon scheme: start from quads
             cage_v, cage_f = cage_mod.initial_cage(target, n, quads=quads)
             where = None
-        outputs = _Outputs(out, target)
         try:
-            try:
-                if args.tolerance is not None:
-                    result = adaptive.fit_to_tolerance(
-                        target, cage_v, cage_f, args.scheme, args.levels, tolerance=args.tolerance,
-                        max_cage_vertices=args.max_cage, options=options, progress=progress,
-                        on_round=None if progress is None else progress.round,
-                    )
-                else:
-                    result = fit(target, cage_v, cage_f, args.scheme, args.levels, options=options,
-                                 progress=progress, on_surface=outputs.write_meshes)
-            except Exception as e:
-                from subdiv_jax.errors import SubdivError
+            if args.tolerance is not None:
+                result = adaptive.fit_to_tolerance(
+                    target, cage_v, cage_f, args.scheme, args.levels, tolerance=args.tolerance,
+                    max_cage_vertices=args.max_cage, options=options, progress=progress,
+                    on_round=None if progress is None else progress.round,
+                )
+            else:
+                result = fit(target, cage_v, cage_f, args.scheme, args.levels, options=options, progress=progress)
+        except Exception as e:
+            from subdiv_jax.errors import SubdivError
 
-                if where is not None and isinstance(e, SubdivError):
-                    raise type(e)(f"{where}: {e}") from None
-                raise
-            finally:
-                if progress is not None:
-                    progress.close()
-            result.report["scan_file"] = str(scan)
-            result.report["total_seconds"] = time.perf_counter() - start
-            outputs.finish(result)
+            if where is not None and isinstance(e, SubdivError):
+                raise type(e)(f"{where}: {e}") from None
+            raise
         finally:
-            outputs.close()
+            if progress is not None:
+                progress.close()
+        result.report["scan_file"] = str(scan)
+        result.report["total_seconds"] = time.perf_counter() - start
+        _write_outputs(out, target, result)
     if not args.quiet:
         m = result.report["metrics"]
         print(
@@ -177,73 +172,35 @@ def _check_outdir(out: Path) -> None:
         raise MeshFileError(f"{out}: cannot write: directory {str(parent)!r} does not exist")
 
 
-class _Outputs:
-    """The four files, written into a temporary directory beside ``out`` and moved into ``out``
-    once all are complete (:meth:`finish`); :meth:`close` removes what a failed run left there.
+def _write_outputs(out: Path, target, result) -> None:
+    """All four files into a temporary directory beside ``out``, then moved into ``out``."""
+    from subdiv_jax.io import save_mesh
 
-    From the moment the fit hands over its meshes (:meth:`write_meshes`, before it measures the
-    errors), the two threads of :func:`fitting.threads.pool` write the two OBJ files and draw
-    what of the picture does not depend on the errors (:func:`fitting.report.picture_view`):
-    the measure's libigl searches release the GIL, numpy's loops do too, and the OBJ writer
-    takes it one chunk of rows at a time.
-    """
+    from .report import save_png
 
-    def __init__(self, out: Path, target):
-        self.out = out
-        self.target = target
-        self.tmp: Path | None = None
-        self.meshes = self.view = None
-
-    def write_meshes(self, cage_vertices, cage_faces, surface_vertices, surface_faces) -> None:
-        """Start writing ``cage.obj`` and ``surface.obj`` and drawing the picture's view (on the
-        pool's threads)."""
-        from .report import picture_view
-        from .threads import pool
-
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.tmp-", dir=self.out.resolve().parent))
-        self.meshes = pool().submit(_write_meshes, self.tmp, cage_vertices, cage_faces, surface_vertices, surface_faces)
-        self.view = pool().submit(picture_view, self.target, cage_vertices, cage_faces, surface_vertices, surface_faces)
-
-    def finish(self, result) -> None:
-        """Write ``report.json`` and ``report.png``, wait for the meshes, move all into place."""
-        from .report import save_png
-
-        if self.meshes is None:  # no fit handed them over (tolerance mode): now
-            self.write_meshes(result.vertices, result.faces, result.surface_vertices, result.surface_faces)
-        tmp, out = self.tmp, self.out
+    parent = out.resolve().parent
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+    try:
+        save_mesh(tmp / "cage.obj", result.vertices, result.faces)
+        save_mesh(tmp / "surface.obj", result.surface_vertices, result.surface_faces)
         with open(tmp / "report.json", "w") as fh:
             json.dump(_json(result.report), fh, indent=1)
             fh.write("\n")
         m = result.report["metrics"]
         save_png(
-            tmp / "report.png", self.target, result.vertices, result.faces, result.surface_vertices,
-            result.surface_faces, result.per_point, view=self.view.result(),
-            title=f"{self.target.name}: chamfer {m['chamfer']:.2e}, hausdorff {m['hausdorff']:.2e} of the diagonal",
+            tmp / "report.png", target, result.vertices, result.faces, result.surface_vertices,
+            result.surface_faces, result.per_point,
+            title=f"{target.name}: chamfer {m['chamfer']:.2e}, hausdorff {m['hausdorff']:.2e} of the diagonal",
         )
-        self.meshes.result()  # the writer's error, if any, is raised here
         if not out.exists():
             os.replace(tmp, out)
-            self.tmp = None
+            tmp = None
         else:
             for name in OUTPUT_FILES:
                 os.replace(tmp / name, out / name)
-
-    def close(self) -> None:
-        """Wait for the pool's work, then remove the temporary directory if it is still there."""
-        from concurrent.futures import wait
-
-        if self.meshes is not None:
-            wait([self.meshes, self.view])  # nothing is left writing into a directory about to go
-        if self.tmp is not None:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-
-
-def _write_meshes(tmp: Path, cage_vertices, cage_faces, surface_vertices, surface_faces) -> None:
-    """``cage.obj`` and ``surface.obj`` into the directory ``tmp``."""
-    from subdiv_jax.io import save_mesh
-
-    save_mesh(tmp / "cage.obj", cage_vertices, cage_faces)
-    save_mesh(tmp / "surface.obj", surface_vertices, surface_faces)
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _json(obj):

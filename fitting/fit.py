@@ -190,8 +190,7 @@ class FitResult:
 
 
 def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3, *, normals=None,
-        options: FitOptions | None = None, progress=None, measure_result: bool = True, on_surface=None,
-        **kwargs) -> FitResult:
+        options: FitOptions | None = None, progress=None, measure_result: bool = True, **kwargs) -> FitResult:
     """Fit the control cage ``(cage_vertices, cage_faces)`` of ``scheme`` so that its surface
     after ``levels`` subdivision steps approximates the scan.
 
@@ -206,9 +205,6 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
         progress: called with each outer iteration's history record (a dict; plus ``cage``, the
             cage after that iteration, ``[N, 3]`` in the scan's coordinates).
         measure_result: compute the final metrics (exact distances; a second or so).
-        on_surface: called with ``(cage vertices, cage faces, surface vertices, surface faces)``
-            (the result's arrays) once the fit is done, before the metrics are measured (the
-            command starts writing the meshes then, on another thread).
 
     Raises:
         SubdivError: bad input, each with a clear one-line message: EmptyTargetError,
@@ -300,9 +296,6 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
         surface = np.asarray(final_matrix @ x, dtype=np.float64)  # the host product: no program to compile
         surface_faces = np.asarray(final_plan.faces)
         cage_faces_out = final_plan.info.faces[0].as_array()
-    cage_out, surface_out = x * diag + centre, surface * diag + centre
-    if on_surface is not None:
-        on_surface(cage_out, cage_faces_out, surface_out, surface_faces)
     metrics, per_point = {}, {}
     t0 = time.perf_counter()
     if measure_result:
@@ -336,9 +329,9 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
         timings=timings,
     )
     return FitResult(
-        vertices=cage_out,
+        vertices=x * diag + centre,
         faces=cage_faces_out,
-        surface_vertices=surface_out,
+        surface_vertices=surface * diag + centre,
         surface_faces=surface_faces,
         report=report,
         per_point=per_point,

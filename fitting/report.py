@@ -78,8 +78,7 @@ PANEL = 560
 
 
 def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, surface_faces,
-             per_point: dict, *, title: str = "", scan_index: ClosestPoints | None = None,
-             view: dict | None = None) -> None:
+             per_point: dict, *, title: str = "", scan_index: ClosestPoints | None = None) -> None:
     """Write the report picture atomically: the scan coloured by its distance to the surface,
     the cage over the surface, and the surface coloured by its distance to the scan (each face by
     the distance of its centroid to the scan mesh, or to the nearest scan point for a cloud).
@@ -87,48 +86,16 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     The view looks along the scan's axis of least extent, with its longest axis upright
     (orthographic, raised by 10 degrees). The surface is rasterised once with a z-buffer
     (:mod:`fitting.render`); scan points and cage edges behind it are hidden. Pillow writes the
-    PNG and the text. ``view``: :func:`picture_view` of the same arrays, if already drawn (the
-    command draws it while the fit measures the errors).
+    PNG and the text.
     """
-    from . import render
-
-    v = view if view is not None else picture_view(target, cage_vertices, cage_faces, surface_vertices,
-                                                   surface_faces, scan_index=scan_index)
-    err = np.asarray(per_point.get("scan_to_surface", np.zeros(len(target.points))))
-    if v["keep"] is not None:
-        err = err[v["keep"]]
-    seen_err, face, hit, shade = v["seen_err"], v["face"], v["hit"], v["shade"]
-    vmax = float(max(np.quantile(err, 0.995) if len(err) else 0, np.quantile(seen_err, 0.995) if len(seen_err) else 0, 1e-12))
-    face_err = np.zeros(len(shade))
-    face_err[v["seen"]] = seen_err
-    scan_img = v["scan_img"].copy()
-    render.points(scan_img, v["depth"], v["scan_px"], _viridis(err / vmax), radius=v["radius"], margin=v["margin"])
-    err_img = np.ones((PANEL, PANEL, 3))
-    err_img[hit] = _viridis(face_err[face[hit]] / vmax) * (0.55 + 0.45 * shade[face[hit], None])
-    panels = [
-        (scan_img, f"scan ({len(target.points)} points): distance to the surface"),
-        (v["cage_img"], f"cage ({len(cage_vertices)} vertices) over its surface"),
-        (err_img, f"surface ({len(surface_vertices)} vertices): distance to the scan"),
-    ]
-    with atomic_output(path) as fh:
-        _compose(panels, vmax, title).save(fh, format="PNG", optimize=False, compress_level=4)
-
-
-def picture_view(target: Target, cage_vertices, cage_faces, surface_vertices, surface_faces, *,
-                 scan_index: ClosestPoints | None = None) -> dict:
-    """What of the report picture the errors of the fit do not change: the scan points shown
-    (``keep``, ``None`` for all) in pixels (``scan_px``, ``radius``), the surface's face and depth
-    buffers (``face``, ``depth``, ``hit``), the front faces' shading and, for those in sight
-    (``seen``), their centroids' distances to the scan (``seen_err``), the scan panel's faint
-    surface (``scan_img``) and the finished cage panel (``cage_img``). See :func:`save_png`."""
     from . import render
 
     diag = target.diagonal
     pts = np.asarray(target.points)
-    keep = None
+    err = np.asarray(per_point.get("scan_to_surface", np.zeros(len(pts))))
     if len(pts) > 20_000:
         keep = np.random.default_rng(0).choice(len(pts), 20_000, replace=False)
-        pts = pts[keep]
+        pts, err = pts[keep], err[keep]
     centre = pts.mean(axis=0)
     _, vecs = np.linalg.eigh(np.cov((pts - centre).T))
     axes = np.stack([vecs[:, 1], vecs[:, 0], vecs[:, 2]], axis=1)  # x: middle, y: depth, z: up
@@ -150,6 +117,9 @@ def picture_view(target: Target, cage_vertices, cage_faces, surface_vertices, su
         seen_err = index.distances(cen) / diag
     else:
         seen_err = cloud_distance(target, cen) / diag
+    vmax = float(max(np.quantile(err, 0.995) if len(err) else 0, np.quantile(seen_err, 0.995) if len(seen_err) else 0, 1e-12))
+    face_err = np.zeros(len(sf))
+    face_err[seen] = seen_err
     shade = _shade(n)
     hit = face >= 0
     margin = 0.015 * PANEL  # pixels of depth: what lies this far behind the surface is hidden
@@ -158,15 +128,23 @@ def picture_view(target: Target, cage_vertices, cage_faces, surface_vertices, su
     scan_img[hit] = 1 - 0.45 * (1 - shade[face[hit], None])  # the surface, faint, under the points
     scan_px = to_px((pts - centre) @ axes)
     # squares big enough that the points in front cover about half of the surface's pixels
-    in_front = np.count_nonzero(scan_px[:, 2] >= depth[tuple(np.clip(scan_px[:, 1::-1].astype(int).T, 0, PANEL - 1))] - margin)
-    radius = int(np.clip(np.round((np.sqrt(0.5 * hit.sum() / max(in_front, 1)) - 1) / 2), 1, 3))
+    front = np.count_nonzero(scan_px[:, 2] >= depth[tuple(np.clip(scan_px[:, 1::-1].astype(int).T, 0, PANEL - 1))] - margin)
+    radius = int(np.clip(np.round((np.sqrt(0.5 * hit.sum() / max(front, 1)) - 1) / 2), 1, 3))
+    render.points(scan_img, depth, scan_px, _viridis(err / vmax), radius=radius, margin=margin)
     cage_img = np.ones((PANEL, PANEL, 3))
     cage_img[hit] = 0.93 * shade[face[hit], None]
     edges = _edges(cf)
     cp = to_px(cv)
     render.segments(cage_img, depth, cp[edges[:, 0]], cp[edges[:, 1]], (0.05, 0.15, 0.65), margin=margin, alpha=0.9)
-    return dict(keep=keep, scan_px=scan_px, radius=radius, margin=margin, face=face, depth=depth, hit=hit,
-                shade=shade, seen=seen, seen_err=seen_err, scan_img=scan_img, cage_img=cage_img)
+    err_img = np.ones((PANEL, PANEL, 3))
+    err_img[hit] = _viridis(face_err[face[hit]] / vmax) * (0.55 + 0.45 * shade[face[hit], None])
+    panels = [
+        (scan_img, f"scan ({len(target.points)} points): distance to the surface"),
+        (cage_img, f"cage ({len(cv)} vertices) over its surface"),
+        (err_img, f"surface ({len(sv)} vertices): distance to the scan"),
+    ]
+    with atomic_output(path) as fh:
+        _compose(panels, vmax, title).save(fh, format="PNG", optimize=False, compress_level=4)
 
 
 def _compose(panels, vmax: float, title: str):

@@ -32,8 +32,6 @@ LOAD_FORMATS = ("obj", "ply", "off", "stl", "glb")
 SAVE_FORMATS = ("obj", "ply", "off", "stl", "glb")
 
 _DEMO_MESH = "spot_triangulated.obj"
-#: Vertex rows of an OBJ file formatted by one Python call (a few milliseconds each).
-_OBJ_ROWS = 16_384
 
 
 def demo_mesh_path() -> Path:
@@ -237,12 +235,8 @@ def _write_obj(fh, vertices: np.ndarray, faces: np.ndarray) -> None:
     # Enough digits to read back the same float32 / float64 values.
     digits = 17 if vertices.dtype == np.float64 else 9
     fh.write(b"# written by subdiv_jax\n")
-    # one %-format per chunk of rows: the bytes of np.savetxt, a few times faster, and a thread
-    # beside this one gets the GIL between chunks
-    row = f"v %.{digits}g %.{digits}g %.{digits}g\n"
-    for s in range(0, len(vertices), _OBJ_ROWS):
-        chunk = vertices[s : s + _OBJ_ROWS]
-        fh.write(((row * len(chunk)) % tuple(chunk.ravel().tolist())).encode())
+    # one %-format of the whole array: the bytes of np.savetxt, a few times faster
+    fh.write(((f"v %.{digits}g %.{digits}g %.{digits}g\n" * len(vertices)) % tuple(vertices.ravel().tolist())).encode())
     faces = faces.astype(np.int64)
     if np.all(faces >= 0):
         fh.write(integer_rows(b"f", faces + 1))  # the bytes of "f %d %d %d\n" % row, in numpy

@@ -356,14 +356,3 @@ def test_obj_face_rows_are_pythons_d():
     with pytest.raises(ValueError):
         integer_rows(b"f", np.array([[1, -1, 2]]))
 
-
-def test_obj_vertex_rows_in_chunks(tmp_path, monkeypatch):
-    from subdiv_jax import io
-
-    v = np.random.default_rng(1).normal(size=(70, 3))
-    f = np.array([[0, 1, 2], [2, 1, 3]])
-    save_mesh(tmp_path / "whole.obj", v, f)
-    monkeypatch.setattr(io, "_OBJ_ROWS", 16)
-    save_mesh(tmp_path / "chunks.obj", v, f)
-    assert (tmp_path / "whole.obj").read_bytes() == (tmp_path / "chunks.obj").read_bytes()
-    np.testing.assert_array_equal(load_mesh(tmp_path / "chunks.obj")[0], v)

@@ -208,31 +208,3 @@ def test_huge_cage_is_refused_before_any_work(tmp_path, capsys):
     status, _, err = run(capsys, "fit", str(path), "--cage", "600", "--levels", "1", "-o", str(tmp_path / "out"), "-q")
     assert_error(status, err, "not smaller than the point cloud")
     assert time.perf_counter() - t < 30
-
-
-def test_a_failure_while_the_meshes_are_written_leaves_nothing(tmp_path, scan, capsys, monkeypatch):
-    """The OBJ files and the picture's view start on the pool before the measure: a failure of
-    the writer, or of the measure while they run, leaves no output and no temporary directory."""
-    import sys
-
-    import fitting.cli
-    from subdiv_jax.errors import MeshFileError, SubdivError
-
-    fit_module = sys.modules["fitting.fit"]  # (fitting.fit is the function)
-
-    def broken_writer(tmp, *meshes):
-        (tmp / "cage.obj").write_text("half")
-        raise MeshFileError("disk on fire")
-
-    def broken_measure(*a, **k):
-        raise SubdivError("measure broke")
-
-    for target, fake, words in ((fitting.cli, broken_writer, "disk on fire"), (fit_module, broken_measure, "measure broke")):
-        name = "_write_meshes" if target is fitting.cli else "measure"
-        with monkeypatch.context() as m:
-            m.setattr(target, name, fake)
-            out = tmp_path / "out"
-            status, _, err = run(capsys, "fit", scan, "--cage", 60, *FAST, "-o", out)
-        assert_error(status, err, words)
-        assert not out.exists()
-        assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
