@@ -25,7 +25,7 @@ import numpy as np
 from subdiv_jax.io import atomic_output
 
 from .correspond import ClosestPoints
-from .targets import Target, from_mesh
+from .targets import Target, sample_surface, triangulate
 
 #: Surface samples for the surface-to-scan errors (at least this many, or as many as scan points).
 MIN_SURFACE_SAMPLES = 20_000
@@ -37,12 +37,12 @@ def measure(target: Target, vertices: np.ndarray, triangles: np.ndarray, *, seed
     target's coordinates divided by its diagonal). Returns ``(metrics, per_point)`` where
     ``per_point`` holds the distance arrays (for pictures)."""
     diag = target.diagonal
-    t2s = ClosestPoints(vertices, triangles).query(target.points).distance
+    t2s = ClosestPoints(vertices, triangles).distances(target.points)
     n = max(MIN_SURFACE_SAMPLES, len(target.points))
-    samples = from_mesh(vertices, triangles, samples=n, seed=seed).points
+    samples, _ = sample_surface(np.asarray(vertices, dtype=np.float64), triangulate(triangles), n, seed)
     if target.mesh is not None:
         index = scan_index or ClosestPoints(*target.mesh)
-        s2t = index.query(samples).distance
+        s2t = index.distances(samples)
     else:
         s2t = cloud_distance(target, samples)
     t2s_rms = float(np.sqrt(np.mean(t2s**2))) / diag
@@ -89,7 +89,6 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     PNG and the text.
     """
     from . import render
-    from .targets import triangulate
 
     diag = target.diagonal
     pts = np.asarray(target.points)
@@ -106,19 +105,22 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     frame = render.view(10.0)
     half = 1.02 * float(max(np.abs(sv @ frame[:2].T).max(), np.abs(cv @ frame[:2].T).max()))
     to_px = lambda p: render.to_pixels(p, frame, half, PANEL)  # noqa: E731
-    sf = sf[_facing_the_viewer(sv[sf])]  # back faces cannot be seen: half the work
-    face, depth = render.triangles(to_px(sv[sf]), PANEL)
+    tris = sv[sf]
+    n = _normals(tris)
+    front = _facing_the_viewer(tris, n)  # back faces cannot be seen: half the work
+    sf, tris, n = sf[front], tris[front], n[front]
+    face, depth = render.triangles(to_px(tris), PANEL)
     seen = np.unique(face[face >= 0])
     cen = np.asarray(surface_vertices, dtype=np.float64)[sf[seen]].mean(axis=1)
     if target.mesh is not None:
         index = scan_index or ClosestPoints(*target.mesh)
-        seen_err = index.query(cen).distance / diag
+        seen_err = index.distances(cen) / diag
     else:
         seen_err = cloud_distance(target, cen) / diag
     vmax = float(max(np.quantile(err, 0.995) if len(err) else 0, np.quantile(seen_err, 0.995) if len(seen_err) else 0, 1e-12))
     face_err = np.zeros(len(sf))
     face_err[seen] = seen_err
-    shade = _shade(sv[sf])
+    shade = _shade(n)
     hit = face >= 0
     margin = 0.015 * PANEL  # pixels of depth: what lies this far behind the surface is hidden
 
@@ -177,13 +179,19 @@ def _compose(panels, vmax: float, title: str):
 _EYE = np.array([0.0, -np.cos(np.radians(10.0)), np.sin(np.radians(10.0))])
 
 
-def _facing_the_viewer(tris: np.ndarray) -> np.ndarray:
-    """Mask of the triangles ``[F, 3, 3]`` (view coordinates) that can be seen: back faces are
-    culled, the outside told by the sign of the enclosed volume. A surface that encloses almost
-    nothing (an open sheet) is kept whole."""
-    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+def _normals(tris: np.ndarray) -> np.ndarray:
+    """``[F, 3]`` the (area-weighted) normals of triangles ``[F, 3, 3]``."""
+    return np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+
+
+def _facing_the_viewer(tris: np.ndarray, n: np.ndarray | None = None) -> np.ndarray:
+    """Mask of the triangles ``[F, 3, 3]`` (view coordinates; ``n``: their :func:`_normals`) that
+    can be seen: back faces are culled, the outside told by the sign of the enclosed volume. A
+    surface that encloses almost nothing (an open sheet) is kept whole."""
+    n = _normals(tris) if n is None else n
     volume = np.einsum("ij,ij->", tris[:, 0], n) / 6.0
-    extent = np.ptp(tris.reshape(-1, 3), axis=0)
+    corners = tris.reshape(-1, 3).T.copy()  # [3, 3F]: numpy reduces contiguous rows fast, narrow columns slowly
+    extent = corners.max(axis=1) - corners.min(axis=1)
     if abs(volume) < 1e-3 * np.prod(extent):
         return np.ones(len(tris), dtype=bool)
     facing = np.sign(volume) * (n @ _EYE)
@@ -211,10 +219,10 @@ def _edges(faces) -> np.ndarray:
     return np.unique(e, axis=0)
 
 
-def _shade(tris: np.ndarray) -> np.ndarray:
-    """Lambert shading in ``[0, 1]`` of triangles ``[F, 3, 3]`` (light from the viewer, above)."""
-    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+def _shade(n: np.ndarray) -> np.ndarray:
+    """Lambert shading in ``[0, 1]`` of triangles with :func:`_normals` ``n [F, 3]`` (light from the
+    viewer, above)."""
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     light = np.array([0.3, -1.0, 0.6])
     light /= np.linalg.norm(light)
     return 0.25 + 0.75 * np.abs(n @ light)

@@ -343,3 +343,16 @@ def test_garbage_binary_mesh_file_is_named_not_a_missing_module(tmp_path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("subdiv: error:") and "module" not in err[0]
     assert not (tmp_path / "o.obj").exists()
+
+
+def test_obj_face_rows_are_pythons_d():
+    from subdiv_jax.numtext import integer_rows
+
+    rng = np.random.default_rng(0)
+    for a in (rng.integers(1, 400_000, size=(5000, 3)), np.array([[0, 9, 10, 99], [100, 9999, 10000, 123456789012]]),
+              np.zeros((2, 3), dtype=np.int64)):
+        k = a.shape[1]
+        assert integer_rows(b"f", a) == ((("f" + " %d" * k + "\n") * len(a)) % tuple(a.ravel().tolist())).encode()
+    with pytest.raises(ValueError):
+        integer_rows(b"f", np.array([[1, -1, 2]]))
+
