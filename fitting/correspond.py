@@ -37,6 +37,7 @@ back to the nearest of their edges' points.
 from __future__ import annotations
 
 import functools
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,8 @@ _CHUNK = 16384
 #: Points per block of a ``search="bvh"`` query (each point's result is its own: the blocks bound
 #: the temporaries, fcpw's hit list and the corners, to a few MB instead of 50 for 320k points).
 _BVH_BLOCK = 1 << 16
+#: A hit's triangle (``map`` of it: 0.6x a generator's time).
+_PRIMITIVE = operator.attrgetter("primitive_index")
 
 
 @dataclass(frozen=True)
@@ -196,20 +199,23 @@ class ClosestPoints:
         self._bvh = None
         self._tiers = None
 
-    def query(self, points, *, search: str = "exact", within=None) -> Footpoints:
+    def query(self, points, *, search: str = "exact", within=None, previous=None) -> Footpoints:
         """Closest points on the mesh of ``points [M, 3]`` by one of :data:`SEARCHES`: exact
         (libigl), ``"bvh"`` (fcpw's float32 tree picks the triangle, the footpoint is projected
         in float64) or ``"candidates"`` (the best of the ``k`` triangles with the nearest
         centroids, each projection exact). ``within [M]``: upper bounds of the distances (say, to
         triangles found before); the ``"bvh"`` search skips what lies farther (a point with no
-        triangle that near is searched again without), the others ignore it."""
+        triangle that near is searched again without), the others ignore it. ``previous [M]``:
+        triangles found before (``"bvh"`` only, instead of ``within``): the distances to them
+        bound the search, and their projections are kept where it finds the same triangle (the
+        same footpoints as without, one projection fewer)."""
         if search not in SEARCHES:
             raise OptionError(f"search must be one of {SEARCHES}, got {search!r}")
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if search == "bvh":
             if not np.isfinite(p).all():
                 raise FitError(f"closest points asked for {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
-            return self._bvh_query(p, within)
+            return self._bvh_query(p, within, previous)
         if search == "exact":
             if self._aabb is None:
                 import igl
@@ -229,16 +235,26 @@ class ClosestPoints:
         closest = np.einsum("mi,mij->mj", bary, corners)
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
 
-    def _bvh_query(self, p, within) -> Footpoints:
-        """The ``"bvh"`` search of ``p [M, 3]`` (finite), in blocks of :data:`_BVH_BLOCK` points."""
+    def _bvh_query(self, p, within, previous=None) -> Footpoints:
+        """The ``"bvh"`` search of ``p [M, 3]`` (finite), in blocks of :data:`_BVH_BLOCK` points;
+        ``previous [M]``: earlier triangles, projected onto first (:meth:`query`)."""
         m = len(p)
         within = None if within is None else np.asarray(within, dtype=np.float64)
+        if previous is not None:
+            previous = np.asarray(previous, dtype=np.int64)
+            if previous.shape != (m,):
+                raise ValueError(f"previous must hold one triangle per point, got {previous.shape} for {m} points")
         closest, d2, face, bary = np.empty((m, 3)), np.empty(m), np.empty(m, dtype=np.int64), np.empty((m, 3))
         for s in range(0, m, _BVH_BLOCK):
             e = min(s + _BVH_BLOCK, m)
-            face[s:e] = self._bvh_faces(p[s:e], None if within is None else within[s:e])
+            bound = None if within is None else within[s:e]
+            if previous is not None:  # the projections onto the earlier triangles bound the search
+                bary[s:e], d2[s:e] = _project(p[s:e], self.vertices[self.triangles[previous[s:e]]])
+                bound = np.sqrt(d2[s:e])
+            face[s:e] = self._bvh_faces(p[s:e], bound)
             corners = self.vertices[self.triangles[face[s:e]]]
-            bary[s:e], d2[s:e] = _project(p[s:e], corners)
+            moved = slice(None) if previous is None else np.flatnonzero(face[s:e] != previous[s:e])
+            bary[s:e][moved], d2[s:e][moved] = _project(p[s:e][moved], corners[moved])
             closest[s:e] = np.einsum("mi,mij->mj", bary[s:e], corners)
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
 
@@ -323,7 +339,7 @@ def _fcpw_faces(scene, query: np.ndarray, squared_radii: np.ndarray) -> np.ndarr
 
     found = fcpw.interaction_3D_list()
     scene.find_closest_points(query, squared_radii, found)
-    return np.fromiter((hit.primitive_index for hit in found), dtype=np.int64, count=len(query))
+    return np.fromiter(map(_PRIMITIVE, found), dtype=np.int64, count=len(query))
 
 
 def closest_points(vertices, triangles, points, *, k: int = DEFAULT_K) -> Footpoints:
