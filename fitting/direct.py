@@ -228,8 +228,9 @@ class LevelSystem:
         product has an entry outside the pattern."""
         blocks = np.zeros((len(self.keys), 6))
         for j, total in enumerate(totals):
-            at = np.searchsorted(self.keys, _keys(total))
-            if np.any(at >= len(self.keys)) or np.any(self.keys[np.minimum(at, len(self.keys) - 1)] != _keys(total)):
+            keys = _keys(total)
+            at = np.searchsorted(self.keys, keys)
+            if np.any(at >= len(self.keys)) or np.any(self.keys[np.minimum(at, len(self.keys) - 1)] != keys):
                 return None
             blocks[at, 2 * j] = total.data.real
             blocks[at, 2 * j + 1] = total.data.imag
