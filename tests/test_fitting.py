@@ -7,6 +7,7 @@ sizes, so that the solver compiles a few times only.
 from __future__ import annotations
 
 import warnings
+from unittest import mock
 
 import jax
 import jax.numpy as jnp
@@ -125,6 +126,28 @@ def test_closest_points_bvh_within_bounds_change_nothing(tree):
     assert np.all(free.distance <= exact.distance + 1e-6 * 2.4)
     with pytest.raises(sj_errors.OptionError, match="tree must be one of"):
         correspond.ClosestPoints(v, t, tree="octree")
+
+
+def test_closest_points_bvh_previous_triangles_change_nothing():
+    """``previous`` (an earlier search's triangles: their distances bound the search, their
+    projections are kept where the same triangle wins) gives the unbounded search's footpoints
+    to the last bit, across blocks of :data:`correspond._BVH_BLOCK` points."""
+    rng = np.random.default_rng(5)
+    m = trimesh.creation.icosphere(subdivisions=3)
+    v = np.asarray(m.vertices) * (1 + 0.2 * rng.random((len(m.vertices), 1)))
+    t = np.asarray(m.faces)
+    p = rng.normal(size=(3000, 3)) * 0.9
+    guess = correspond.ClosestPoints(v * 1.01, t).query(p, search="bvh").face
+    index = correspond.ClosestPoints(v, t)
+    free = index.query(p, search="bvh")
+    assert np.any(guess != free.face) and np.any(guess == free.face)
+    for block in (correspond._BVH_BLOCK, 1000):
+        with mock.patch.object(correspond, "_BVH_BLOCK", block):
+            bounded = index.query(p, search="bvh", previous=guess)
+        for name in ("points", "distance", "face", "bary"):
+            np.testing.assert_array_equal(getattr(bounded, name), getattr(free, name), err_msg=name)
+    with pytest.raises(ValueError, match="one triangle per point"):
+        index.query(p, search="bvh", previous=guess[:-1])
 
 
 def test_closest_points_bad_search_and_non_finite_points():
@@ -481,13 +504,14 @@ def test_fixed_grams_are_the_weighted_products(monkeypatch):
 
 
 def test_correspondences_bounded_by_the_previous_round_are_the_same(truth):
-    """:func:`solve.correspondences` given the previous round's triangles (the fit's rounds after
-    the first) finds the same footpoints as without, to the last bit."""
+    """:func:`solve.correspondences` given the previous round's triangles on both meshes (the
+    fit's rounds after the first) finds the same footpoints as without, to the last bit."""
     problem = _direct_problem(truth)
     x0, x1 = _perturbed(0.08), _perturbed(0.05)
     before = solve.correspondences(problem, x0, "bvh", None)
     free = solve.correspondences(problem, x1, "bvh", None)
-    bounded = solve.correspondences(problem, x1, "bvh", None, before["face"])
+    bounded = solve.correspondences(problem, x1, "bvh", None, before["face"], before["near_face"])
+    assert np.any(bounded["near_face"] != before["near_face"]) and np.any(bounded["face"] != before["face"])
     for key in free:
         np.testing.assert_array_equal(bounded[key], free[key], err_msg=key)
 
