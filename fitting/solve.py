@@ -425,8 +425,7 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
     history = [] if history is None else history
     previous = None
     reason = "max_iterations"
-    # The direct solve's set-up (numpy) is made on the pool while this thread's first search runs.
-    exact = pool().submit(direct.DirectSolver, problem) if settings.solver == "direct" else None
+    exact = direct.DirectSolver(problem) if settings.solver == "direct" else None
     c = None
     for it in range(loop.max_iterations):
         start = time.perf_counter()
@@ -448,7 +447,7 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
             break
         previous = loss
         if settings.solver == "direct":
-            x, result, steps = exact.result().minimiser(c, weights), "direct", 1
+            x, result, steps = exact.minimiser(c, weights), "direct", 1
         else:
             x, result, steps = inner_solve(x, terms, blocks, settings, loop, robust, cg_atol * settings.cg_tol / 1e-3)
         _record(history, progress, level, it, loss, rms, c, result, steps, start, cage=x)
