@@ -215,22 +215,19 @@ def _triangle_rows(plan) -> np.ndarray | None:
     return rows if rows.dtype == np.int64 else None
 
 
-def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: int | None, previous=None,
-                    previous_near=None):
+def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: int | None, previous=None):
     """Footpoints of the scan on the refined surface of ``x`` (by ``search``, or the best of
     ``candidates`` triangles: :class:`fitting.FitOptions`), and nearest scan points of the
     refined vertices (by ``search``). ``previous``: an earlier round's ``face [M]``, whose
-    triangles on this surface bound the search (the same footpoints, found sooner);
-    ``previous_near``: its ``near_face [K]``, the same for the scan mesh. Returns a dict of host
-    arrays."""
+    triangles on this surface bound the search and whose projections are kept where they win
+    again (the same footpoints, found sooner). Returns a dict of host arrays."""
     refined = problem.s @ x  # on the host: the direct solve then compiles no program at all
     faces = problem.refined_faces
     # The two searches are independent; their numpy parts overlap on the pool, fcpw's queries
     # (search="bvh") do not (fcpw holds the GIL), libigl's ("exact") neither.
     scan_side = None
     if problem.scan_index is not None:
-        near_before = previous_near if search == "bvh" else None
-        scan_side = pool().submit(problem.scan_index.query, refined, search=search, previous=near_before)
+        scan_side = pool().submit(problem.scan_index.query, refined, search=search)
     index = ClosestPoints(refined, faces, k=candidates or 1)
     before = previous if search == "bvh" and not candidates else None
     fp = index.query(problem.points, search="candidates" if candidates else search, previous=before)
@@ -250,12 +247,10 @@ def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: in
         near_normal = np.where(
             flat[:, None], problem.scan_normals[onto_scan.face], e / np.where(flat, 1.0, en)[:, None]
         )
-        near_face = onto_scan.face
     else:
         _, j = problem.tree.query(refined, workers=-1)
         near = problem.points[j]
         near_normal = problem.normals[j]
-        near_face = None
     plane = np.einsum("ij,ij->i", near_normal, refined - near)
     return dict(
         refined=refined,
@@ -266,7 +261,6 @@ def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: in
         dist=dist,
         near=near,
         near_normal=near_normal,
-        near_face=near_face,
         plane=plane,
     )
 
@@ -429,9 +423,8 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
     c = None
     for it in range(loop.max_iterations):
         start = time.perf_counter()
-        last = (None, None) if c is None else (c["face"], c["near_face"])
-        c = None  # the last round's arrays freed before the search
-        c = correspondences(problem, x, loop.search, loop.candidates, *last)
+        last, c = (None if c is None else c["face"]), None  # the last round's arrays freed before the search
+        c = correspondences(problem, x, loop.search, loop.candidates, last)
         if settings.solver == "direct":
             weights = row_weights(problem, x, c, loop)
             parts = weights.parts
@@ -455,8 +448,8 @@ def solve_level(problem: Problem, x: np.ndarray, settings: SolverSettings, loop:
             reason = "time_limit"
             break
     if energies is not None and reason != "converged":
-        last = (None, None) if c is None else (c["face"], c["near_face"])
-        energies.append(measured_energy(correspondences(problem, x, loop.search, loop.candidates, *last), loop.s2t_weight))
+        last = None if c is None else c["face"]
+        energies.append(measured_energy(correspondences(problem, x, loop.search, loop.candidates, last), loop.s2t_weight))
     return x, reason
 
 

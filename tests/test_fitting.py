@@ -504,14 +504,14 @@ def test_fixed_grams_are_the_weighted_products(monkeypatch):
 
 
 def test_correspondences_bounded_by_the_previous_round_are_the_same(truth):
-    """:func:`solve.correspondences` given the previous round's triangles on both meshes (the
-    fit's rounds after the first) finds the same footpoints as without, to the last bit."""
+    """:func:`solve.correspondences` given the previous round's triangles (the fit's rounds after
+    the first) finds the same footpoints as without, to the last bit."""
     problem = _direct_problem(truth)
     x0, x1 = _perturbed(0.08), _perturbed(0.05)
     before = solve.correspondences(problem, x0, "bvh", None)
     free = solve.correspondences(problem, x1, "bvh", None)
-    bounded = solve.correspondences(problem, x1, "bvh", None, before["face"], before["near_face"])
-    assert np.any(bounded["near_face"] != before["near_face"]) and np.any(bounded["face"] != before["face"])
+    bounded = solve.correspondences(problem, x1, "bvh", None, before["face"])
+    assert np.any(bounded["face"] != before["face"])
     for key in free:
         np.testing.assert_array_equal(bounded[key], free[key], err_msg=key)
 
