@@ -20,8 +20,10 @@ Three kinds of query (``search``):
   exceed the exact one by float32 rounding of the mesh's size (at most 4e-8 of the diagonal on
   the bunny's 640k refined triangles). Building and querying the 640k triangles' tree takes
   0.46x libigl's time (``benchmarks/bench_closest.py --meshes bunny --cage 5000 --points
-  100000``); fcpw holds the GIL and runs on one thread. Upper bounds of the distances (``within``: the
-  distance to a triangle of an earlier search) prune the search without changing its result.
+  100000``); a batch runs on worker threads fcpw starts per call, one a core, the caller waiting
+  (``benchmarks/README.md``, issue 6). Upper bounds of the distances (``within``: the
+  distance to a triangle of an earlier search) prune the search without changing its result;
+  ``previous`` (that search's triangles) bounds it so and keeps their projections where they win again.
 * ``"candidates"`` (what ``FitOptions(candidates=k)`` asks of the fit's
   iterations): k-d trees (``scipy.spatial.cKDTree``) of triangle centroids give the ``k`` nearest
   centroids of each query point, each candidate is projected exactly and the nearest projection
