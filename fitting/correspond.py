@@ -63,7 +63,7 @@ _CHUNK = 16384
 #: Points per block of a ``search="bvh"`` query (each point's result is its own: the blocks bound
 #: the temporaries, fcpw's hit list and the corners, to a few MB instead of 50 for 320k points).
 _BVH_BLOCK = 1 << 16
-#: A hit's triangle (``map`` of it: 0.6x a generator's time).
+#: A hit's triangle (``map`` of it: 0.9x a generator's time, 8.0 against 8.8 ms for 64k hits).
 _PRIMITIVE = operator.attrgetter("primitive_index")
 
 
