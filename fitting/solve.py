@@ -53,7 +53,7 @@ import optimistix as optx
 from subdiv_jax.stencil import Stencil
 
 from . import direct, losses
-from .correspond import ClosestPoints, face_normals, project_to_triangles
+from .correspond import ClosestPoints, face_normals
 from .errors import SolverError
 from .threads import pool
 
@@ -219,8 +219,8 @@ def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: in
     """Footpoints of the scan on the refined surface of ``x`` (by ``search``, or the best of
     ``candidates`` triangles: :class:`fitting.FitOptions`), and nearest scan points of the
     refined vertices (by ``search``). ``previous``: an earlier round's ``face [M]``, whose
-    triangles on this surface bound the search (the same footpoints, found sooner). Returns a
-    dict of host arrays."""
+    triangles on this surface bound the search and whose projections are kept where they win
+    again (the same footpoints, found sooner). Returns a dict of host arrays."""
     refined = problem.s @ x  # on the host: the direct solve then compiles no program at all
     faces = problem.refined_faces
     # The two searches are independent; their numpy parts overlap on the pool, fcpw's queries
@@ -229,10 +229,8 @@ def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: in
     if problem.scan_index is not None:
         scan_side = pool().submit(problem.scan_index.query, refined, search=search)
     index = ClosestPoints(refined, faces, k=candidates or 1)
-    within = None
-    if previous is not None and search == "bvh" and not candidates:
-        within = np.sqrt(project_to_triangles(problem.points, *refined[faces[previous]].transpose(1, 0, 2))[2])
-    fp = index.query(problem.points, search="candidates" if candidates else search, within=within)
+    before = previous if search == "bvh" and not candidates else None
+    fp = index.query(problem.points, search="candidates" if candidates else search, previous=before)
     onto_scan = None if scan_side is None else scan_side.result()
     d = problem.points - fp.points
     dist = np.linalg.norm(d, axis=1)
