@@ -92,8 +92,9 @@ def trial_energy(vertices, faces, cage_vertices, cage_faces) -> float:
     return float(result.report["energy_history"][-1])
 
 
-def retopologise(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
-    """Instant Meshes' quad-dominant remesh of a triangle mesh to about ``n_vertices``, repaired.
+def retopologise(vertices, faces, n_vertices: int, **options) -> tuple[np.ndarray, np.ndarray]:
+    """Instant Meshes' quad-dominant remesh of a triangle mesh to about ``n_vertices``, repaired;
+    ``options`` go to ``pyinstantmeshes.remesh_file`` (default: ``deterministic=True``).
 
     Raises:
         CageError: the package is missing, or its output cannot be repaired into a manifold.
@@ -111,7 +112,8 @@ def retopologise(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarr
         for _ in range(2):
             try:
                 with _stdout_silenced():  # the library logs every step on file descriptor 1
-                    pyinstantmeshes.remesh_file(str(scan), str(out), target_vertex_count=int(target), deterministic=True)
+                    pyinstantmeshes.remesh_file(str(scan), str(out), target_vertex_count=int(target),
+                                                **{"deterministic": True, **options})
             except RuntimeError as e:  # its own failures, e.g. on meshes it cannot parametrise
                 raise CageError(f"the quad retopology failed: {e}") from None
             qv, qf = _read_polygons(out)
@@ -129,12 +131,127 @@ def paired_cage(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarra
     return repair(tv, pair_triangles(tv, tf))
 
 
-def pair_triangles(vertices, triangles, *, max_dihedral: float = 90.0) -> np.ndarray:
+def split_cage(vertices, faces, n_vertices: int, *, pair: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """A cage of about ``n_vertices`` made by one Catmull-Clark split of a coarser cage of the
+    mesh ``(vertices, faces)``: every ``k``-gon into ``k`` quads (a face point, edge points and the
+    old corners), the new mesh's points placed by Catmull-Clark's rules and projected onto the mesh.
+    With ``pair`` the coarse cage is :func:`paired_cage`'s (mostly quads: ``V + E + F`` is about
+    ``4 V``), else :func:`fitting.cage.decimate`'s triangles (about ``6 V``). Every new point is of
+    valence 4 except the face points of triangles (3); the coarse cage's valences stay."""
+    import subdiv_jax as sj
+
+    from .correspond import closest_points
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    if pair:
+        cv, cf = paired_cage(v, f, max(4, round(n_vertices / 4)))
+    else:
+        cv, cf = decimate(v, f, max(4, round(n_vertices / 6)))
+    plan = sj.host_plan(sj.as_faces(cf, len(cv)), "catmull_clark", 1)
+    refined = np.asarray(plan.matrix() @ cv)
+    return repair(closest_points(v, f, refined).points, np.asarray(plan.faces, np.int64))
+
+
+def rotate_edges(vertices, faces, *, passes: int = 10, max_corner: float = 170.0) -> np.ndarray:
+    """Quad edge rotations that make vertex valences regular: ``faces [F, 4]`` (``-1``-padded, kept
+    vertices, orientation and topology) with the edges between two quads turned, one step either
+    way inside their hexagon, wherever that lowers the sum of ``(valence - regular)^2`` over the
+    six vertices (regular: 4 inside, 3 on the boundary), the new edge is not already there, both
+    end vertices keep 3 edges (2 on the boundary) and both new quads are convex (corners below
+    ``max_corner`` degrees) and face the old quads' way. Greedy passes until nothing turns."""
+    v = np.asarray(vertices, np.float64)
+    faces = [[int(i) for i in q if i >= 0] for q in np.asarray(faces)]
+    edge_faces = collections.defaultdict(list)
+    for fi, q in enumerate(faces):
+        for a, b in zip(q, q[1:] + q[:1]):
+            edge_faces[frozenset((a, b))].append(fi)
+    valence = collections.Counter()
+    boundary = set()
+    for e, fs in edge_faces.items():
+        valence.update(e)
+        if len(fs) == 1:
+            boundary.update(e)
+    regular = lambda x: 3 if x in boundary else 4  # noqa: E731
+    cost = lambda xs, d: sum((valence[x] + d.get(x, 0) - regular(x)) ** 2 for x in xs)  # noqa: E731
+    for _ in range(passes):
+        turned = 0
+        for e in list(edge_faces):
+            fs = edge_faces.get(e)
+            if fs is None or len(fs) != 2 or len(faces[fs[0]]) != 4 or len(faces[fs[1]]) != 4:
+                continue
+            hexagon = _hexagon(faces[fs[0]], faces[fs[1]], e)
+            if hexagon is None:
+                continue
+            b, _, _, a, _, _ = hexagon
+            if valence[a] - 1 < regular(a) - 1 or valence[b] - 1 < regular(b) - 1:
+                continue
+            best, before = None, cost(hexagon, {})
+            for s in (1, 2):
+                h = hexagon[s:] + hexagon[:s]  # new edge h[0]-h[3]
+                new = frozenset((h[0], h[3]))
+                if new in edge_faces:
+                    continue
+                c = cost(hexagon, {a: -1, b: -1, h[0]: 1, h[3]: 1})
+                if c < before and (best is None or c < best[0]) and _convex_turn(v, faces[fs[0]], faces[fs[1]], h, max_corner):
+                    best = c, h, new
+            if best is None:
+                continue
+            _, h, new = best
+            fs = list(fs)  # edge_faces[e] empties below
+            for fi, q in zip(fs, (h[0:4], h[3:] + h[:1])):
+                for x, y in zip(faces[fi], faces[fi][1:] + faces[fi][:1]):
+                    edge_faces[frozenset((x, y))].remove(fi)
+                faces[fi] = list(q)
+            del edge_faces[e]
+            for fi in fs:
+                for x, y in zip(faces[fi], faces[fi][1:] + faces[fi][:1]):
+                    edge_faces[frozenset((x, y))].append(fi)
+            valence.update({a: -1, b: -1, h[0]: 1, h[3]: 1})
+            turned += 1
+        if not turned:
+            break
+    return np.array([q + [-1] * (4 - len(q)) for q in faces], dtype=np.int64)
+
+
+def _hexagon(q1, q2, edge) -> list[int] | None:
+    """The boundary ``[b, c, d, a, e, f]`` of two quads ``q1 = (a, b, c, d)``, ``q2 = (b, a, e, f)``
+    sharing the edge ``{a, b}`` (``None`` unless they share exactly it, oppositely oriented)."""
+    if len(set(q1) | set(q2)) != 6:
+        return None
+    i = next(k for k in range(4) if frozenset((q1[k], q1[(k + 1) % 4])) == edge)
+    a, b, c, d = (q1[(i + k) % 4] for k in range(4))
+    j = q2.index(b)
+    if q2[(j + 1) % 4] != a:
+        return None
+    e, f = q2[(j + 2) % 4], q2[(j + 3) % 4]
+    return [b, c, d, a, e, f]
+
+
+def _convex_turn(v, q1, q2, h, max_corner: float) -> bool:
+    """Whether the quads ``h[0:4]`` and ``h[3:6] + h[0]`` are convex and face like ``q1`` and ``q2``."""
+    normal = lambda q: np.cross(v[q[2]] - v[q[0]], v[q[3]] - v[q[1]])  # noqa: E731
+    old = normal(q1) + normal(q2)
+    for q in (h[0:4], h[3:] + h[:1]):
+        p = v[q]
+        e_in = p - np.roll(p, 1, axis=0)
+        e_out = np.roll(p, -1, axis=0) - p
+        cos = -np.einsum("ij,ij->i", e_in, e_out) / np.maximum(
+            np.linalg.norm(e_in, axis=1) * np.linalg.norm(e_out, axis=1), 1e-300)
+        if np.degrees(np.arccos(np.clip(cos, -1, 1))).max() >= max_corner or normal(q) @ old <= 0:
+            return False
+        corner_normals = np.cross(e_in, e_out)
+        if np.any(corner_normals @ normal(q) <= 0):  # a reflex corner
+            return False
+    return True
+
+
+def pair_triangles(vertices, triangles, *, max_dihedral: float = 90.0, max_score: float = np.inf) -> np.ndarray:
     """Merge neighbouring triangles ``[F, 3]`` into quads, best pairs first: ``[F', 4]`` with
     ``-1`` padding for the triangles left alone. A pair is scored by how far its quad's corner
     angles are from 90 degrees plus the angle between the two triangles' normals; pairs whose
     quad would be non-convex (a corner of 170 degrees or more) or folded (normals more than
-    ``max_dihedral`` degrees apart) are not merged. Pairs are taken in score order, then
+    ``max_dihedral`` degrees apart) or scored over ``max_score`` are not merged. Pairs are taken in score order, then
     augmenting paths pair nearly every triangle left (:func:`_match`: on the shared scans' cages
     of 1,000 and 5,000 vertices, 0-3 triangles stay where the score order alone left 5 %). It keeps
     the vertices, the orientation and the topology of the mesh."""
@@ -160,7 +277,7 @@ def pair_triangles(vertices, triangles, *, max_dihedral: float = 90.0) -> np.nda
     cos_n = np.einsum("ij,ij->i", n1, n2) / np.maximum(np.linalg.norm(n1, axis=1) * np.linalg.norm(n2, axis=1), 1e-300)
     dihedral = np.degrees(np.arccos(np.clip(cos_n, -1, 1)))
     score = np.abs(corner - 90).max(axis=1) + dihedral
-    ok = (corner.max(axis=1) < 170) & (dihedral <= max_dihedral)
+    ok = (corner.max(axis=1) < 170) & (dihedral <= max_dihedral) & (score <= max_score)
     pair = _match(topo.he_face[h], topo.he_face[t], np.nonzero(ok)[0][np.argsort(score[ok], kind="stable")], len(f))
     chosen = np.unique(pair[pair >= 0])
     alone = pair < 0
