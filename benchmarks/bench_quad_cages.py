@@ -23,6 +23,8 @@ from bench_fit import MESHES, ROOT, SHARED  # the same scans, found the same way
 
 def candidates():
     """name -> (scheme, cage maker ``(v, f, n) -> (cv, cf)``)."""
+    import quad_candidates as c
+
     from fitting import quadcage as q
     from fitting.cage import decimate
 
@@ -35,61 +37,22 @@ def candidates():
         "im_extrinsic_boundary": ("catmull_clark", im(extrinsic=True, align_to_boundaries=True)),
         "im_pure_boundary": ("catmull_clark", im(pure_quad=True, align_to_boundaries=True)),
         "im_smooth8_boundary": ("catmull_clark", im(smooth_iterations=8, align_to_boundaries=True)),
-        "paired_rotated": ("catmull_clark", lambda v, f, n: _rotated(q.paired_cage(v, f, n))),
+        "paired_rotated": ("catmull_clark", c.rotated),
         "triangles": ("catmull_clark", decimate),
-        "paired_score30": ("catmull_clark", lambda v, f, n: _partly_paired(v, f, n, 30)),
-        "paired_score60": ("catmull_clark", lambda v, f, n: _partly_paired(v, f, n, 60)),
-        "paired_quality06": ("catmull_clark", lambda v, f, n: _shaped_pairs(v, f, n, qualitythr=0.6)),
-        "paired_quality10": ("catmull_clark", lambda v, f, n: _shaped_pairs(v, f, n, qualitythr=1.0)),
-        "triangles_quality10": ("catmull_clark", lambda v, f, n: _shaped_pairs(v, f, n, qualitythr=1.0, pair=False)),
-        "coarsened_1.3": ("catmull_clark", lambda v, f, n: _coarsened(v, f, n, 1.3)),
-        "coarsened_2": ("catmull_clark", lambda v, f, n: _coarsened(v, f, n, 2.0)),
+        "paired_score30": ("catmull_clark", lambda v, f, n: c.partly_paired(v, f, n, 30)),
+        "paired_score60": ("catmull_clark", lambda v, f, n: c.partly_paired(v, f, n, 60)),
+        "paired_quality06": ("catmull_clark", lambda v, f, n: c.shaped_pairs(v, f, n, qualitythr=0.6)),
+        "paired_quality10": ("catmull_clark", lambda v, f, n: c.shaped_pairs(v, f, n, qualitythr=1.0)),
+        "triangles_quality10": ("catmull_clark", lambda v, f, n: c.shaped_pairs(v, f, n, qualitythr=1.0, pair=False)),
+        "coarsened_1.3": ("catmull_clark", lambda v, f, n: c.coarsened(v, f, n, 1.3)),
+        "coarsened_2": ("catmull_clark", lambda v, f, n: c.coarsened(v, f, n, 2.0)),
+        "im_coarsened_2": ("catmull_clark", lambda v, f, n: c.coarsened_retopology(v, f, n, 2.0)),
+        "im_coarsened_4": ("catmull_clark", lambda v, f, n: c.coarsened_retopology(v, f, n, 4.0)),
         "im_triangles_loop": ("loop", im(rosy=6, posy=3)),
-        "split_paired": ("catmull_clark", lambda v, f, n: q.split_cage(v, f, n, pair=True)),
-        "split_triangles": ("catmull_clark", lambda v, f, n: q.split_cage(v, f, n, pair=False)),
+        "split_paired": ("catmull_clark", lambda v, f, n: c.split_cage(v, f, n, pair=True)),
+        "split_triangles": ("catmull_clark", lambda v, f, n: c.split_cage(v, f, n, pair=False)),
         "quad_cage": ("catmull_clark", q.quad_cage),
     }
-
-
-def _rotated(cage):
-    from fitting import quadcage as q
-
-    return cage[0], q.rotate_edges(*cage)
-
-
-def _partly_paired(v, f, n, max_score):
-    from fitting import quadcage as q
-    from fitting.cage import decimate, repair
-
-    tv, tf = decimate(v, f, n)
-    return repair(tv, q.pair_triangles(tv, tf, max_score=max_score))
-
-
-def _shaped_pairs(v, f, n, *, pair=True, **options):
-    """:func:`fitting.cage.decimate`'s collapse in one round with other pymeshlab options, then paired."""
-    import pymeshlab
-
-    from fitting import quadcage as q
-    from fitting.cage import repair, topology_counts
-
-    chi = topology_counts(f, len(v))["euler"]
-    meshes = pymeshlab.MeshSet()
-    meshes.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
-    meshes.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=int(2 * (n - chi)), preservetopology=True, preserveboundary=False, optimalplacement=True,
-        planarquadric=True, autoclean=True, **options)
-    tv, tf = repair(meshes.current_mesh().vertex_matrix(), meshes.current_mesh().face_matrix())
-    return repair(tv, q.pair_triangles(tv, tf)) if pair else (tv, tf)
-
-
-def _coarsened(v, f, n, ratio):
-    from quad_candidates import coarsen_quads
-
-    from fitting import quadcage as q
-    from fitting.cage import decimate, repair
-
-    tv, tf = decimate(v, f, round(ratio * n))
-    return repair(*coarsen_quads(tv, q.pair_triangles(tv, tf), tf, n))
 
 
 def main(argv=None) -> int:

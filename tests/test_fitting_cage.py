@@ -133,6 +133,13 @@ def test_retopology_gives_quads_near_the_requested_size(scans):
     assert abs(len(qv) - 500) <= quadcage.SIZE_TOLERANCE * 500 + 30
 
 
+def test_retopology_options_reach_instant_meshes(scans):
+    v, f = scans["demosthenes"]
+    qv, qf = quadcage.retopologise(v, f, 300, pure_quad=True, align_to_boundaries=True)
+    assert cage.manifold_problem(qf, len(qv)) is None  # at 300 it closes the bust's open bottom
+    assert quad_share(qf) == 1.0 and abs(len(qv) - 300) <= quadcage.SIZE_TOLERANCE * 300 + 30
+
+
 def test_quad_cage_falls_back_to_paired_triangles(scans, monkeypatch):
     def fails(*a, **k):
         raise CageError("no retopology")
@@ -193,6 +200,37 @@ def test_paired_triangles_use_every_triangle_once_and_leave_few(scans, name, n):
     assert len(halves) == len(tf) and _rotated(halves) == _rotated(tf)
     assert len(alone) <= 0.01 * len(tf), len(alone)
     assert cage.manifold_problem(q, len(tv)) is None
+
+
+def test_pairs_scored_over_max_score_stay_triangles(scans):
+    tv, tf = cage.decimate(*scans["spot"], 300)
+    np.testing.assert_array_equal(quadcage.pair_triangles(tv, tf, max_score=np.inf), quadcage.pair_triangles(tv, tf))
+    assert quad_share(quadcage.pair_triangles(tv, tf, max_score=-1.0)) == 0.0
+    some = quadcage.pair_triangles(tv, tf, max_score=30.0)
+    assert 0.0 < quad_share(some) < quad_share(quadcage.pair_triangles(tv, tf))
+    assert cage.manifold_problem(some, len(tv)) is None
+
+
+@pytest.mark.parametrize("name, n", [("demosthenes", 400), ("open_plate", 600)])
+@pytest.mark.parametrize("candidate", ["split_quads", "split_triangles", "rotated", "coarsened"])
+def test_benchmark_candidate_cages_keep_the_topology(scans, name, n, candidate):
+    """``benchmarks/quad_candidates.py``'s cages (measured, not used by the package) are manifold
+    with the scan's topology; edge rotations keep the vertices and the number of faces."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import quad_candidates as qc
+
+    v, f = scans[name]
+    make = {"split_quads": lambda: qc.split_cage(v, f, n, pair=True), "split_triangles": lambda: qc.split_cage(v, f, n, pair=False),
+            "rotated": lambda: qc.rotated(v, f, n), "coarsened": lambda: qc.coarsened(v, f, n, 1.3)}[candidate]
+    cv, cf = make()
+    assert cage.manifold_problem(cf, len(cv)) is None and topology(cv, cf) == topology(v, f)
+    assert quad_share(cf) >= 0.9 and abs(len(cv) - n) <= 0.2 * n, len(cv)
+    if candidate == "rotated":
+        pv, pf = quadcage.paired_cage(v, f, n)
+        np.testing.assert_array_equal(cv, pv)
+        assert cf.shape == pf.shape and not np.array_equal(cf, pf)
 
 
 def test_augmenting_paths_pair_what_the_score_order_leaves():
