@@ -20,6 +20,8 @@ two outer iterations) decides: Instant Meshes' field-aligned cage is kept unless
 energy is lower by more than :data:`PREFER_RETOPOLOGY`. Measured at about 1000 vertices
 (``benchmarks/README.md``, "Catmull-Clark on quad cages"): the trial's ranking is the full fit's
 on the shared scans, where Instant Meshes' cages fitted 1.5x (demosthenes) and 1.6x (spot) worse.
+Other quad cages measured against these (``benchmarks/bench_quad_cages.py``: Instant Meshes'
+options, Catmull-Clark splits of coarser cages, edge rotations, diagonal collapses) lost.
 """
 
 from __future__ import annotations
@@ -136,10 +138,10 @@ def pair_triangles(vertices, triangles, *, max_dihedral: float = 90.0, max_score
     ``-1`` padding for the triangles left alone. A pair is scored by how far its quad's corner
     angles are from 90 degrees plus the angle between the two triangles' normals; pairs whose
     quad would be non-convex (a corner of 170 degrees or more) or folded (normals more than
-    ``max_dihedral`` degrees apart) or scored over ``max_score`` are not merged. Pairs are taken in score order, then
-    augmenting paths pair nearly every triangle left (:func:`_match`: on the shared scans' cages
-    of 1,000 and 5,000 vertices, 0-3 triangles stay where the score order alone left 5 %). It keeps
-    the vertices, the orientation and the topology of the mesh."""
+    ``max_dihedral`` degrees apart), or scored over ``max_score``, are not merged. Pairs are
+    taken in score order, then augmenting paths pair nearly every triangle left (:func:`_match`:
+    on the shared scans' cages of 1,000 and 5,000 vertices, 0-3 triangles stay where the score
+    order alone left 5 %). It keeps the vertices, the orientation and the topology of the mesh."""
     import subdiv_jax as sj
 
     v = np.asarray(vertices, np.float64)
