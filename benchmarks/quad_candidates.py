@@ -266,17 +266,28 @@ def coarsen_quads(v, faces, tri, n_vertices: int) -> tuple[np.ndarray, np.ndarra
 
 def shaped_pairs(v, f, n_vertices: int, *, pair: bool = True, **options) -> tuple[np.ndarray, np.ndarray]:
     """:func:`fitting.cage.decimate`'s collapse in one round, pymeshlab ``options`` added (say
-    ``qualitythr``), its triangles paired into quads (with ``pair``) and repaired."""
+    ``qualitythr``), its triangles paired into quads (with ``pair``) and repaired. The collapse
+    runs in a process of its own: pymeshlab keeps a filter's last parameters for the next call in
+    the process, so ``options`` would leak into every later :func:`fitting.cage.decimate`."""
+    import concurrent.futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as pool:
+        tv, tf = pool.submit(_collapse, np.asarray(v, np.float64), np.asarray(f, np.int32), n_vertices, options).result()
+    tv, tf = repair(tv, tf)
+    return repair(tv, pair_triangles(tv, tf)) if pair else (tv, tf)
+
+
+def _collapse(v, f, n_vertices: int, options: dict) -> tuple[np.ndarray, np.ndarray]:
     import pymeshlab
 
-    chi = topology_counts(f, len(v))["euler"]
     meshes = pymeshlab.MeshSet()
-    meshes.add_mesh(pymeshlab.Mesh(vertex_matrix=np.asarray(v, np.float64), face_matrix=np.asarray(f, np.int32)))
+    meshes.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f))
     meshes.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=int(2 * (n_vertices - chi)), preservetopology=True, preserveboundary=False,
-        optimalplacement=True, planarquadric=True, autoclean=True, **options)
-    tv, tf = repair(meshes.current_mesh().vertex_matrix(), meshes.current_mesh().face_matrix())
-    return repair(tv, pair_triangles(tv, tf)) if pair else (tv, tf)
+        targetfacenum=int(2 * (n_vertices - topology_counts(f, len(v))["euler"])), preservetopology=True,
+        preserveboundary=False, optimalplacement=True, planarquadric=True, autoclean=True, **options)
+    return meshes.current_mesh().vertex_matrix(), meshes.current_mesh().face_matrix()
 
 
 def partly_paired(v, f, n_vertices: int, max_score: float) -> tuple[np.ndarray, np.ndarray]:
