@@ -20,6 +20,8 @@ two outer iterations) decides: Instant Meshes' field-aligned cage is kept unless
 energy is lower by more than :data:`PREFER_RETOPOLOGY`. Measured at about 1000 vertices
 (``benchmarks/README.md``, "Catmull-Clark on quad cages"): the trial's ranking is the full fit's
 on the shared scans, where Instant Meshes' cages fitted 1.5x (demosthenes) and 1.6x (spot) worse.
+Other quad cages measured against these (``benchmarks/bench_quad_cages.py``: Instant Meshes'
+options, Catmull-Clark splits of coarser cages, edge rotations, diagonal collapses) lost.
 """
 
 from __future__ import annotations
@@ -89,8 +91,9 @@ def trial_energy(vertices, faces, cage_vertices, cage_faces) -> float:
     return float(result.report["energy_history"][-1])
 
 
-def retopologise(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
-    """Instant Meshes' quad-dominant remesh of a triangle mesh to about ``n_vertices``, repaired.
+def retopologise(vertices, faces, n_vertices: int, **options) -> tuple[np.ndarray, np.ndarray]:
+    """Instant Meshes' quad-dominant remesh of a triangle mesh to about ``n_vertices``, repaired;
+    ``options`` go to ``pyinstantmeshes.remesh_file`` (default: ``deterministic=True``).
 
     Raises:
         CageError: the package is missing, or its output cannot be repaired into a manifold.
@@ -108,7 +111,8 @@ def retopologise(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarr
         for _ in range(2):
             try:
                 with _stdout_silenced():  # the library logs every step on file descriptor 1
-                    pyinstantmeshes.remesh_file(str(scan), str(out), target_vertex_count=int(target), deterministic=True)
+                    pyinstantmeshes.remesh_file(str(scan), str(out), target_vertex_count=int(target),
+                                                **{"deterministic": True, **options})
             except RuntimeError as e:  # its own failures, e.g. on meshes it cannot parametrise
                 raise CageError(f"the quad retopology failed: {e}") from None
             qv, qf = _read_polygons(out)
@@ -126,15 +130,15 @@ def paired_cage(vertices, faces, n_vertices: int) -> tuple[np.ndarray, np.ndarra
     return repair(tv, pair_triangles(tv, tf))
 
 
-def pair_triangles(vertices, triangles, *, max_dihedral: float = 90.0) -> np.ndarray:
+def pair_triangles(vertices, triangles, *, max_dihedral: float = 90.0, max_score: float = np.inf) -> np.ndarray:
     """Merge neighbouring triangles ``[F, 3]`` into quads, best pairs first: ``[F', 4]`` with
     ``-1`` padding for the triangles left alone. A pair is scored by how far its quad's corner
     angles are from 90 degrees plus the angle between the two triangles' normals; pairs whose
     quad would be non-convex (a corner of 170 degrees or more) or folded (normals more than
-    ``max_dihedral`` degrees apart) are not merged. Pairs are taken in score order, then
-    augmenting paths pair nearly every triangle left (:func:`_match`: on the shared scans' cages
-    of 1,000 and 5,000 vertices, 0-3 triangles stay where the score order alone left 5 %). It keeps
-    the vertices, the orientation and the topology of the mesh."""
+    ``max_dihedral`` degrees apart), or scored over ``max_score``, are not merged. Pairs are
+    taken in score order, then augmenting paths pair nearly every triangle left (:func:`_match`:
+    on the shared scans' cages of 1,000 and 5,000 vertices, 0-3 triangles stay where the score
+    order alone left 5 %). It keeps the vertices, the orientation and the topology of the mesh."""
     import subdiv_jax as sj
 
     v = np.asarray(vertices, np.float64)
@@ -157,7 +161,7 @@ def pair_triangles(vertices, triangles, *, max_dihedral: float = 90.0) -> np.nda
     cos_n = np.einsum("ij,ij->i", n1, n2) / np.maximum(np.linalg.norm(n1, axis=1) * np.linalg.norm(n2, axis=1), 1e-300)
     dihedral = np.degrees(np.arccos(np.clip(cos_n, -1, 1)))
     score = np.abs(corner - 90).max(axis=1) + dihedral
-    ok = (corner.max(axis=1) < 170) & (dihedral <= max_dihedral)
+    ok = (corner.max(axis=1) < 170) & (dihedral <= max_dihedral) & (score <= max_score)
     pair = _match(topo.he_face[h], topo.he_face[t], np.nonzero(ok)[0][np.argsort(score[ok], kind="stable")], len(f))
     chosen = np.unique(pair[pair >= 0])
     alone = pair < 0
