@@ -79,20 +79,65 @@ def initial_cage(target: Target, n_vertices: int, *, quads: bool = False) -> tup
     return quadcage.paired_cage(cv, cf, len(cv)) if quads else (cv, cf)
 
 
+#: Each retry of :func:`decimate` whose cage lost the scan's topology asks for this many times the vertices.
+TOPOLOGY_RETRY_GROWTH = 1.25
+#: Retries of :func:`decimate` before it gives up on a cage with the scan's topology.
+TOPOLOGY_RETRIES = 6
+#: Every parameter of pymeshlab's quadric edge collapse but the face target. pymeshlab keeps a
+#: filter's last parameters for later calls in the process, so none is left to its default.
+_COLLAPSE = dict(
+    targetperc=0.0, qualitythr=0.3, preserveboundary=False, boundaryweight=1.0, preservenormal=False,
+    preservetopology=True, optimalplacement=True, planarquadric=True, planarweight=0.001,
+    qualityweight=False, autoclean=True, selected=False,
+)
+
+
 def decimate(vertices, faces, n_vertices: int, *, rounds: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """Topology-preserving quadric decimation to about ``n_vertices`` vertices, then :func:`repair`.
 
     pymeshlab's quadric edge collapse with ``preservetopology`` refuses every collapse that
     would change the genus, close a hole or pinch the surface (the link condition), so handles
-    and boundary loops survive at every size. The first face target comes from the Euler
-    characteristic ``chi`` of the scan (a closed triangle mesh has ``F = 2 (V - chi)``); each
-    later round decimates the result further, by the vertices still over the target, until the
-    count is within 3 % or nothing more can collapse. A cage of that genus may need more
-    vertices than asked for; it is then as small as the collapses allow.
+    and boundary loops survive. The first face target comes from the Euler characteristic
+    ``chi`` of the scan (a closed triangle mesh has ``F = 2 (V - chi)``); each later round
+    decimates the result further, by the vertices still over the target, until the count is
+    within 3 % or nothing more can collapse. A cage of that genus may need more vertices than
+    asked for; it is then as small as the collapses allow. At the smallest sizes of a scan with
+    handles and boundaries the collapses can still merge two of them (a genus-12 plate with two
+    holes kept its genus from 87 vertices up, not at 75): where the scan is a manifold and the
+    cage's components, boundary loops or genus differ from its own, the decimation is redone
+    for :data:`TOPOLOGY_RETRY_GROWTH` times more vertices, up to :data:`TOPOLOGY_RETRIES` times.
+
+    Raises:
+        CageError: no cage of at most ``n_vertices * TOPOLOGY_RETRY_GROWTH ** TOPOLOGY_RETRIES``
+            vertices kept the scan's topology (the message names both).
     """
+    v, f = merge_coincident(vertices, triangulate(faces))
+    scan = topology_counts(f, len(v)) if manifold_problem(f, len(v)) is None else None
+    ask = int(n_vertices)
+    for _ in range(TOPOLOGY_RETRIES + 1):
+        cv, cf = _collapse(v, f, ask, rounds)
+        if scan is None:
+            return cv, cf
+        got = topology_counts(cf, len(cv))
+        if all(got[k] == scan[k] for k in ("components", "boundary_loops", "genus")):
+            return cv, cf
+        ask = int(np.ceil(ask * TOPOLOGY_RETRY_GROWTH))
+        if ask >= len(v):
+            break
+    raise CageError(
+        f"decimation to {n_vertices} vertices gave no cage with the scan's topology ({_counts(scan)}; the "
+        f"last cage, of {len(cv)} vertices: {_counts(got)}): ask for more vertices"
+    )
+
+
+def _counts(t: dict) -> str:
+    return f"{t['components']} component(s), {t['boundary_loops']} boundary loop(s), genus {t['genus']}"
+
+
+def _collapse(v, f, n_vertices: int, rounds: int) -> tuple[np.ndarray, np.ndarray]:
+    """The quadric collapse rounds of :func:`decimate` on the merged triangles ``v, f``, repaired."""
     import pymeshlab
 
-    v, f = merge_coincident(vertices, triangulate(faces))
     _, n_edges, _ = _edges_of(f)
     chi = len(v) - n_edges + len(f)
     meshes = pymeshlab.MeshSet()
@@ -101,10 +146,7 @@ def decimate(vertices, faces, n_vertices: int, *, rounds: int = 4) -> tuple[np.n
     for _ in range(rounds):
         if target >= faces_now:
             break
-        meshes.meshing_decimation_quadric_edge_collapse(
-            targetfacenum=max(int(target), 4), preservetopology=True, preserveboundary=False,
-            optimalplacement=True, planarquadric=True, autoclean=True,
-        )
+        meshes.meshing_decimation_quadric_edge_collapse(targetfacenum=max(int(target), 4), **_COLLAPSE)
         nv, nf = meshes.current_mesh().vertex_number(), meshes.current_mesh().face_number()
         if nv <= 1.03 * n_vertices or nf >= faces_now:
             break

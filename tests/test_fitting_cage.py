@@ -105,6 +105,27 @@ def test_smallest_cage_of_a_high_genus_scan_keeps_its_genus(plate):
     assert len(cv) < 100
 
 
+@pytest.mark.parametrize("n", [50, 60, 75])
+def test_smallest_cages_of_a_holed_high_genus_scan_keep_its_topology(open_plate, n):
+    """Collapses alone merged two of the open plate's handles or holes below about 87 vertices
+    (genus 10): the decimation is redone for more vertices until the cage has the scan's topology."""
+    cv, cf = cage.decimate(*open_plate, n)
+    assert cage.manifold_problem(cf, len(cv)) is None and topology(cv, cf) == (1, 2, 12)
+    assert n <= len(cv) < 2 * 87
+
+
+def test_decimation_that_never_keeps_the_topology_says_so(scans, monkeypatch):
+    v, f = scans["spot"]
+    sphere = trimesh.creation.icosphere(subdivisions=1)  # 42 vertices, genus 0: every collapse gives it
+    ball = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    monkeypatch.setattr(cage, "_collapse", lambda *a: ball)
+    assert topology(*cage.decimate(v, f, 100)) == (1, 0, 0)  # spot's topology too: taken
+    plate_v, plate_f = holed_plate()
+    with pytest.raises(CageError, match=r"decimation to 100 vertices gave no cage with the scan's topology "
+                                        r"\(1 component\(s\), 0 boundary loop\(s\), genus 12; the last cage, of 42"):
+        cage.decimate(plate_v, plate_f, 100)
+
+
 # ------------------------------------------------------------------------------ quad cages
 
 
