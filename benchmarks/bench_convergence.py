@@ -22,17 +22,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared"
-MESHES = {
-    "bunny": SHARED / "data" / "bunny" / "bunny_scan_50k.ply",
-    "spot": SHARED / "data" / "spot" / "spot_triangulated.obj",
-    "demosthenes": SHARED / "data" / "demosthenes" / "demosthenes_lowres.obj",
-}
+from bench_fit import MESHES, baseline_module, scan_target  # the same scans, found the same way
 
 
 def main(argv=None) -> int:
@@ -44,23 +36,14 @@ def main(argv=None) -> int:
     ap.add_argument("--iterations", type=int, default=10)
     args = ap.parse_args(argv)
 
-    sys.path.insert(0, str(SHARED / "baselines"))
-    sys.path.insert(0, str(ROOT))
-    import fit_baseline as fb
-    import trimesh
-
+    fb = baseline_module()
     import fitting
     from fitting import lifted, solve
-    from fitting.correspond import ClosestPoints, face_normals
+    from fitting.correspond import ClosestPoints
 
     rows = []
     for name in args.meshes:
-        path = MESHES[name]
-        vt, ft = fb.load_mesh(str(path))
-        diag = float(np.linalg.norm(vt.max(0) - vt.min(0)))
-        points, face = trimesh.sample.sample_surface(trimesh.Trimesh(vt, ft, process=False), args.points, seed=0)
-        target = fitting.Target(points=np.asarray(points, dtype=np.float64), normals=face_normals(vt, ft)[face],
-                                mesh=(vt, ft), name=path.name)
+        vt, ft, diag, target = scan_target(name, args.points)
         for nv in args.cages:
             cv, cf, _ = fb.decimate_to_vertices(vt, ft, nv)
             row = dict(mesh=name, cage_V=len(cv))

@@ -45,6 +45,33 @@ MESHES = {
 SOLVER_RUNS = ("direct", "gauss_newton")  # --methods that name the alternating method's solver
 
 
+def baseline_module():
+    """``../shared/baselines/fit_baseline.py`` (and this checkout) on ``sys.path``; the module."""
+    sys.path.insert(0, str(SHARED / "baselines"))
+    sys.path.insert(0, str(ROOT))
+    import fit_baseline
+
+    return fit_baseline
+
+
+def scan_target(name: str, n_points: int):
+    """``(vertices, faces, diagonal, target)`` of the shared scan ``name`` as the baseline reads
+    it, the target its ``n_points`` area-uniform samples (trimesh, seed 0: the baseline's own
+    target points) with their faces' normals, as a :class:`fitting.Target`."""
+    fb = baseline_module()
+    import trimesh
+
+    import fitting
+    from fitting.correspond import face_normals
+
+    vt, ft = fb.load_mesh(str(MESHES[name]))
+    diag = float(np.linalg.norm(vt.max(0) - vt.min(0)))
+    points, face = trimesh.sample.sample_surface(trimesh.Trimesh(vt, ft, process=False), n_points, seed=0)
+    target = fitting.Target(points=np.asarray(points, dtype=np.float64), normals=face_normals(vt, ft)[face],
+                            mesh=(vt, ft), name=MESHES[name].name)
+    return vt, ft, diag, target
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--meshes", nargs="+", default=list(MESHES), choices=list(MESHES))
@@ -59,15 +86,11 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="append one JSON record per mesh, cage size and method")
     args = ap.parse_args(argv)
 
-    sys.path.insert(0, str(SHARED / "baselines"))
-    sys.path.insert(0, str(ROOT))
-    import fit_baseline as fb
+    fb = baseline_module()
     import jax
-    import trimesh
 
     import fitting
     import subdiv_jax as sj
-    from fitting.correspond import face_normals
 
     cache = tempfile.TemporaryDirectory(prefix="bench_fit_xla_")  # empty: the first runs are cold
     sj.use_compilation_cache(cache.name)
@@ -75,11 +98,8 @@ def main(argv=None) -> int:
     rows = []
     for name in args.meshes:
         path = MESHES[name]
-        vt, ft = fb.load_mesh(str(path))
-        diag = float(np.linalg.norm(vt.max(0) - vt.min(0)))
-        points, face = trimesh.sample.sample_surface(trimesh.Trimesh(vt, ft, process=False), args.points, seed=0)
-        points = np.asarray(points, dtype=np.float64)
-        target = fitting.Target(points=points, normals=face_normals(vt, ft)[face], mesh=(vt, ft), name=path.name)
+        vt, ft, diag, target = scan_target(name, args.points)
+        points = target.points
         bnd = fb.edge_stats(ft)[0]
         for nv in args.cages:
             base = fb.one_cage(str(path), vt, ft, points, diag, bnd, nv, args.points, 20_000, args.levels,

@@ -18,7 +18,7 @@ import sys
 import time
 
 import numpy as np
-from bench_fit import MESHES, ROOT, SHARED  # the same scans, found the same way
+from bench_fit import MESHES, baseline_module, scan_target  # the same scans, found the same way
 
 
 def main(argv=None) -> int:
@@ -28,22 +28,14 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=20_000)
     ap.add_argument("--iterations", type=int, default=10)
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(SHARED / "baselines"))
-    sys.path.insert(0, str(ROOT))
-    import fit_baseline as fb
-    import trimesh
-
+    fb = baseline_module()
     import fitting
-    from fitting.correspond import face_normals
     from fitting.targets import triangulate
 
     rows = []
     for name in args.meshes:
-        vt, ft = fb.load_mesh(str(MESHES[name]))
-        diag = float(np.linalg.norm(vt.max(0) - vt.min(0)))
-        points, face = trimesh.sample.sample_surface(trimesh.Trimesh(vt, ft, process=False), args.points, seed=0)
-        target = fitting.Target(points=np.asarray(points, dtype=np.float64), normals=face_normals(vt, ft)[face],
-                                mesh=(vt, ft), name=MESHES[name].name)
+        vt, ft, diag, target = scan_target(name, args.points)
+        points = target.points
         for scheme, quads in (("loop", False), ("catmull_clark", True)):
             t0 = time.perf_counter()
             cv, cf = fitting.initial_cage(target, args.cage, quads=quads)

@@ -18,7 +18,7 @@ import sys
 import time
 
 import numpy as np
-from bench_fit import MESHES, ROOT, SHARED  # the same scans, found the same way
+from bench_fit import MESHES, baseline_module, scan_target  # the same scans, found the same way
 
 
 def candidates():
@@ -63,23 +63,17 @@ def main(argv=None) -> int:
     ap.add_argument("--cage", type=int, default=1000)
     ap.add_argument("--iterations", type=int, default=10)
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(SHARED / "baselines"))
-    sys.path.insert(0, str(ROOT))
-    import fit_baseline as fb
+    fb = baseline_module()
     import trimesh
 
     import fitting
-    from fitting.correspond import face_normals
     from fitting.quadcage import _topology, trial_energy
     from fitting.targets import triangulate
 
     rows = []
     for name in args.meshes:
-        vt, ft = fb.load_mesh(str(MESHES[name]))
-        diag = float(np.linalg.norm(vt.max(0) - vt.min(0)))
-        points, face = trimesh.sample.sample_surface(trimesh.Trimesh(vt, ft, process=False), 20_000, seed=0)
-        target = fitting.Target(points=np.asarray(points, dtype=np.float64), normals=face_normals(vt, ft)[face],
-                                mesh=(vt, ft), name=MESHES[name].name)
+        vt, ft, diag, target = scan_target(name, 20_000)
+        points = target.points
         mesh = trimesh.Trimesh(np.asarray(vt, np.float64), ft, process=True, validate=False)
         v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces, np.int64)
         want = _topology(f, len(v))
