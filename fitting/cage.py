@@ -38,7 +38,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 import subdiv_jax as sj
-from subdiv_jax.errors import OptionError, OrientationError, SubdivError
+from subdiv_jax.errors import NonFiniteError, OptionError, OrientationError, SubdivError
 
 from .errors import CageError
 from .targets import Target, triangulate
@@ -104,8 +104,11 @@ def decimate(vertices, faces, n_vertices: int, *, rounds: int = 4) -> tuple[np.n
     asked for; it is then as small as the collapses allow. At the smallest sizes of a scan with
     handles and boundaries the collapses can still merge two of them (a genus-12 plate with two
     holes kept its genus from 87 vertices up, not at 75): where the scan is a manifold and the
-    cage's components, boundary loops or genus differ from its own, the decimation is redone
-    for :data:`TOPOLOGY_RETRY_GROWTH` times more vertices, up to :data:`TOPOLOGY_RETRIES` times.
+    cage has its components but not its boundary loops or genus, the decimation is redone for
+    :data:`TOPOLOGY_RETRY_GROWTH` times more vertices, up to :data:`TOPOLOGY_RETRIES` times. (A
+    cage with fewer components is kept: :func:`repair` drops components that the collapses left
+    with fewer than :data:`MIN_COMPONENT_FACES` faces, a scan's debris; more vertices would not
+    grow them back.)
 
     Raises:
         CageError: no cage of at most ``n_vertices * TOPOLOGY_RETRY_GROWTH ** TOPOLOGY_RETRIES``
@@ -119,7 +122,7 @@ def decimate(vertices, faces, n_vertices: int, *, rounds: int = 4) -> tuple[np.n
         if scan is None:
             return cv, cf
         got = topology_counts(cf, len(cv))
-        if all(got[k] == scan[k] for k in ("components", "boundary_loops", "genus")):
+        if got["components"] != scan["components"] or all(got[k] == scan[k] for k in ("boundary_loops", "genus")):
             return cv, cf
         ask = int(np.ceil(ask * TOPOLOGY_RETRY_GROWTH))
         if ask >= len(v):
@@ -164,12 +167,20 @@ def merge_coincident(vertices, triangles) -> tuple[np.ndarray, np.ndarray]:
     those whose coordinates agree to :data:`MERGE_DIGITS` decimals merged into the first of them,
     in the order of their first appearance. The result of ``trimesh.Trimesh(vertices, triangles,
     process=True, validate=False)`` on finite vertices (the tests compare them), without importing
-    trimesh (0.3-0.5 s of a ``subdiv fit``)."""
+    trimesh (0.3-0.5 s of a ``subdiv fit``).
+
+    Raises:
+        NonFiniteError: a vertex the triangles use is not finite (naming the first).
+    """
     v = np.asarray(vertices, dtype=np.float64)
     t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
     used = np.zeros(len(v), dtype=bool)
     used[t] = True
     kept = np.flatnonzero(used)
+    bad = ~np.isfinite(v[kept]).all(axis=1)
+    if bad.any():  # rounding would merge them into arbitrary vertices
+        raise NonFiniteError(f"the mesh's faces use {int(bad.sum())} vertices with NaN or infinite coordinates, "
+                             f"first vertex {int(kept[np.argmax(bad)])}")
     key = np.round(v[kept] * 10**MERGE_DIGITS).astype(np.int64)
     _, first, group = np.unique(key, axis=0, return_index=True, return_inverse=True)
     order = np.argsort(first)  # groups by their first vertex

@@ -114,6 +114,27 @@ def test_smallest_cages_of_a_holed_high_genus_scan_keep_its_topology(open_plate,
     assert n <= len(cv) < 2 * 87
 
 
+def test_decimation_of_a_scan_with_debris_keeps_going(scans):
+    """A scan with a far-away speck (two triangles) besides its surface: the collapses leave the
+    speck under MIN_COMPONENT_FACES faces and repair drops it; the cage is spot's, not an error."""
+    v, f = scans["spot"]
+    speck = np.array([[9.0, 9, 9], [9.01, 9, 9], [9, 9.01, 9], [9.01, 9.01, 9]])
+    v2 = np.concatenate([v, speck])
+    f2 = np.concatenate([f, len(v) + np.array([[0, 1, 2], [1, 3, 2]])])
+    cv, cf = cage.decimate(v2, f2, 200)
+    assert topology(cv, cf) == (1, 0, 0) and abs(len(cv) - 200) <= 10
+
+
+def test_non_finite_scan_vertices_are_named():
+    from subdiv_jax.errors import NonFiniteError
+
+    v = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [np.nan, 0, 1], [5, 5, 5]])
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    with pytest.raises(NonFiniteError, match="1 vertices with NaN or infinite coordinates, first vertex 3"):
+        cage.merge_coincident(v, f)
+    cage.merge_coincident(np.where(np.isnan(v), 7.0, v)[:3].tolist() + [[np.inf] * 3], f[:1])  # unused: fine
+
+
 def test_decimation_that_never_keeps_the_topology_says_so(scans, monkeypatch):
     v, f = scans["spot"]
     sphere = trimesh.creation.icosphere(subdivisions=1)  # 42 vertices, genus 0: every collapse gives it
