@@ -38,8 +38,9 @@ def main(argv=None) -> int:
 
     fb = baseline_module()
     import fitting
-    from fitting import lifted, solve
+    from fitting import lifted
     from fitting.correspond import ClosestPoints
+    from subdiv_jax.precision import float64
 
     rows = []
     for name in args.meshes:
@@ -47,7 +48,7 @@ def main(argv=None) -> int:
         for nv in args.cages:
             cv, cf, _ = fb.decimate_to_vertices(vt, ft, nv)
             row = dict(mesh=name, cage_V=len(cv))
-            with solve.float64():
+            with float64():
                 limit = lifted.LiftedProblem(cf, "loop", args.levels, len(cv), "edge_only", target.points,
                                              target.normals, target.tree, ClosestPoints(vt, ft))
             for method in ("alternating", "lifted"):
@@ -57,7 +58,7 @@ def main(argv=None) -> int:
                                   tol=0.0, measure_result=False, progress=lambda rec: cages.append(rec["cage"]))
                 row[method + "_s"] = time.perf_counter() - t0
                 row[method + "_written"] = res.report["energy_history"]
-                with solve.float64():
+                with float64():
                     row[method] = [lifted.limit_energy(limit, x, 1.0) / diag**2 for x in cages]
                 print(f"{name} {len(cv)} {method}: {row[method + '_s']:.1f} s, limit energies "
                       + " ".join(f"{e:.3e}" for e in row[method]) + "; on the written surface "

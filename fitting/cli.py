@@ -42,8 +42,8 @@ def add_parser(subparsers) -> None:
     """Add ``fit`` to the ``subdiv`` command's subparsers."""
     from subdiv_jax.schemes import SCHEMES
 
+    from .alternating import SOLVERS
     from .losses import ROBUST_LOSSES
-    from .solve import SOLVERS
 
     p = subparsers.add_parser(
         "fit",

@@ -10,7 +10,8 @@ diagonal), in float64, and returns the cage in the scan's own coordinates. Coars
 ``coarse_levels=(1,)`` the cage is first fitted with 1 level of subdivision (4^2 times fewer
 refined faces than 3 levels), then with ``levels`` (off by default: each level compiles its own
 solver, which on a CPU costs more than the iterations it saves); each level runs the outer loop of
-:mod:`fitting.solve`. ``max_time`` bounds the wall time of the whole fit (checked after every
+:mod:`fitting.alternating`. The default (the alternating method with the direct solve) runs on
+the host and imports no JAX; ``method="lifted"`` and the optimistix solvers import it. ``max_time`` bounds the wall time of the whole fit (checked after every
 outer iteration).
 """
 
@@ -24,8 +25,9 @@ import numpy as np
 import subdiv_jax as sj
 from subdiv_jax.errors import OptionError, VertexCountError
 from subdiv_jax.mesh import check_vertices
+from subdiv_jax.precision import float64
 
-from . import direct, lifted, losses, solve
+from . import alternating, direct, losses
 from .correspond import ClosestPoints
 from .report import measure
 from .targets import Target, from_points
@@ -54,7 +56,7 @@ class FitOptions:
         robust_scale: the robust loss's scale (a distance); default: automatic (3 robust standard
             deviations of the current distances, every outer iteration).
         method: ``"alternating"`` (closest-point footpoints on the refined surface, then an
-            optimistix solve of the cage, in turn: :mod:`fitting.solve`) or ``"lifted"`` (the cage
+            solve of the cage, in turn: :mod:`fitting.alternating`) or ``"lifted"`` (the cage
             and the footpoints on the limit surface jointly, Levenberg-Marquardt with the
             footpoints eliminated: :mod:`fitting.lifted`; ``max_iterations`` counts its
             iterations, ``coarse_levels``, ``solver``, ``tangent_weight``, ``inner_steps`` and
@@ -139,8 +141,8 @@ class FitOptions:
             raise OptionError(f"robust must be 'auto' or one of {losses.ROBUST_LOSSES}, got {self.robust!r}")
         if self.method not in METHODS:
             raise OptionError(f"method must be one of {METHODS}, got {self.method!r}")
-        if self.solver not in solve.SOLVERS:
-            raise OptionError(f"solver must be one of {solve.SOLVERS}, got {self.solver!r}")
+        if self.solver not in alternating.SOLVERS:
+            raise OptionError(f"solver must be one of {alternating.SOLVERS}, got {self.solver!r}")
         if self.search not in ("bvh", "exact"):
             raise OptionError(f"search must be 'bvh' or 'exact', got {self.search!r}")
         if self.boundary not in ("edge_only", "edge_and_corner"):
@@ -227,9 +229,6 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
     options = replace(options, robust=robust["loss"])
     deadline = None if options.max_time is None else start + options.max_time
     schedule = [lv for lv in sorted(set(options.coarse_levels)) if lv < levels] + [int(levels)]
-    settings = solve.SolverSettings(
-        solver=options.solver, max_steps=options.inner_steps, cg_max_steps=options.cg_max_steps
-    )
     history: list[dict] = []
     stops = []
     timings = {}
@@ -240,9 +239,11 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
         def progress(rec):
             user_progress(dict(rec, cage=rec["cage"] * diag + centre) if "cage" in rec else rec)
     energies: list[float] = []
-    with solve.float64():
+    with float64():
         final_plan = final_matrix = None
         if options.method == "lifted":
+            from . import lifted
+
             schedule = []  # one solve on the limit surface; levels only shape the written surface
             t0 = time.perf_counter()
             plan = sj.host_plan(faces_in, scheme, levels, n_vertices=len(x), boundary=options.boundary)
@@ -265,7 +266,7 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
             plan = build(faces_in, scheme, level, n_vertices=len(x), boundary=options.boundary)
             if plan.n_in != len(x):
                 raise VertexCountError(f"the cage faces need {plan.n_in} vertices, got {len(x)}")
-            problem = solve.Problem(
+            problem = alternating.Problem(
                 plan=plan,
                 cage_faces=plan.info.faces[0].as_array(),
                 points=norm_target.points,
@@ -275,13 +276,13 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
             )
             timings[f"plan_level_{level}_s"] = time.perf_counter() - t0
             final = i == len(schedule) - 1
-            shared = {k: getattr(options, k) for k in solve.LoopSettings.__dataclass_fields__ if k != "max_iterations"}
-            loop = solve.LoopSettings(
+            shared = {k: getattr(options, k) for k in alternating.LoopSettings.__dataclass_fields__ if k != "max_iterations"}
+            loop = alternating.LoopSettings(
                 **shared, max_iterations=options.max_iterations if final else options.coarse_iterations
             )
             if loop.max_iterations > 0:
-                x, reason = solve.solve_level(
-                    problem, x, settings, loop, level=level, deadline=deadline, progress=progress, history=history,
+                x, reason = alternating.solve_level(
+                    problem, x, _inner_solve(problem, options, loop), loop, level=level, deadline=deadline, progress=progress, history=history,
                     energies=energies if final else None,
                 )
                 stops.append(dict(level=int(level), reason=reason))
@@ -336,6 +337,17 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
         report=report,
         per_point=per_point,
     )
+
+
+def _inner_solve(problem: alternating.Problem, options: FitOptions, loop: alternating.LoopSettings):
+    """The inner solve of ``options.solver`` (only the optimistix ones import JAX)."""
+    if options.solver == "direct":
+        return alternating.DirectStep(problem)
+    from . import solve
+
+    settings = solve.SolverSettings(solver=options.solver, max_steps=options.inner_steps,
+                                    cg_max_steps=options.cg_max_steps)
+    return solve.OptimistixStep(problem, settings, loop)
 
 
 def _options(options, overrides) -> FitOptions:

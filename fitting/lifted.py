@@ -40,7 +40,7 @@ surface-to-scan and fairness terms: objective after 4 iterations 8.5e-8 with, 1.
 (``mu / 3``), else ``mu * 4`` and retried.
 
 After every accepted step the footpoints walk (``sj.ptex.walk``) and the
-refined limit mesh is queried for the scan's closest points (:func:`fitting.solve.correspondences`,
+refined limit mesh is queried for the scan's closest points (:func:`fitting.alternating.correspondences`,
 which also refreshes the surface-to-scan correspondences and measures the energy): a footpoint
 whose closest point on that mesh is much nearer than its own (``< REASSIGN_RATIO`` of it) moves
 there when that is nearer on the limit surface too (a point that walked into the wrong sheet). The
@@ -76,7 +76,7 @@ import scipy.sparse as sp
 
 import subdiv_jax as sj
 
-from . import direct, limit_surface, losses, solve
+from . import alternating, direct, limit_surface, losses
 
 #: Starting Levenberg-Marquardt damping (relative to the diagonal).
 INITIAL_DAMPING = 1e-4
@@ -111,7 +111,7 @@ class LiftedProblem:
     Args:
         cage_faces: the cage faces (as ``sj.plan`` takes them), ``n_vertices`` their count.
         scheme, levels, boundary: the subdivision; ``levels`` only shapes the written surface.
-        points, normals, tree, scan_index: the normalised scan (as :class:`fitting.solve.Problem`).
+        points, normals, tree, scan_index: the normalised scan (as :class:`fitting.alternating.Problem`).
     """
 
     def __init__(self, cage_faces, scheme, levels, n_vertices, boundary, points, normals, tree, scan_index):
@@ -119,7 +119,7 @@ class LiftedProblem:
         self.limit = limit_surface.LimitSurface(cage_faces, scheme, levels, **opts)
         self.plan = sj.plan(cage_faces, scheme, levels, limit=True, **opts)
         self.points = np.asarray(points, dtype=np.float64)
-        self.surface = solve.Problem(plan=self.plan, cage_faces=self.plan.info.faces[0].as_array(),
+        self.surface = alternating.Problem(plan=self.plan, cage_faces=self.plan.info.faces[0].as_array(),
                                      points=points, normals=normals, tree=tree, scan_index=scan_index)
         self.s_lim = self.plan.matrix().tocsr()
         self.limit_grams = direct.FixedGrams(self.s_lim)
@@ -127,7 +127,7 @@ class LiftedProblem:
         self.lap_t_lap = self.surface.lap_t_lap
 
     def footpoints(self, c: dict):
-        """``(face_ids, uv)`` of the closest points ``c`` (from :func:`fitting.solve.correspondences`)."""
+        """``(face_ids, uv)`` of the closest points ``c`` (from :func:`fitting.alternating.correspondences`)."""
         return self.limit.from_triangles(c["face"], c["bary"])
 
 
@@ -140,8 +140,8 @@ def solve_lifted(problem: LiftedProblem, x: np.ndarray, settings: LiftedSettings
     history = [] if history is None else history
     energies = [] if energies is None else energies
     x = np.asarray(x, dtype=np.float64)
-    c = solve.correspondences(problem.surface, x, settings.search, settings.candidates)
-    energy = solve.measured_energy(c, settings.s2t_weight)
+    c = alternating.correspondences(problem.surface, x, settings.search, settings.candidates)
+    energy = alternating.measured_energy(c, settings.s2t_weight)
     energies.append(energy)
     face, uv = problem.footpoints(c) if footpoints is None else (np.asarray(f) for f in footpoints)
     r = _scan_residuals(problem, x, face, uv)
@@ -171,9 +171,9 @@ def solve_lifted(problem: LiftedProblem, x: np.ndarray, settings: LiftedSettings
             _record(history, progress, level, it, energy, c, lin["phi"], mu, trials, 0, reason, start)
             break
         x, face, uv = new_x, new_face, new_uv
-        c = solve.correspondences(problem.surface, x, settings.search, settings.candidates)
+        c = alternating.correspondences(problem.surface, x, settings.search, settings.candidates)
         face, uv, r, moved = _reassign(problem, x, face, uv, new_r, c)
-        energy = solve.measured_energy(c, settings.s2t_weight)
+        energy = alternating.measured_energy(c, settings.s2t_weight)
         energies.append(energy)
         _record(history, progress, level, it, energy, c, phi, mu, trials, moved, "accepted", start, cage=x)
         if lin["phi"] - phi <= settings.tol * lin["phi"]:  # the step's own relative decrease
@@ -189,7 +189,7 @@ def limit_energy(problem: LiftedProblem, x, s2t_weight: float, *, polish: int = 
     """``mean_i d(p_i, limit surface)^2 + s2t_weight * mean_k d(R_k, scan)^2`` of any cage ``x``
     (``R`` the written limit positions): footpoints from the closest points on the refined limit
     mesh, then ``polish`` Newton steps of each footpoint on the limit surface itself."""
-    c = solve.correspondences(problem.surface, x, "exact", None)
+    c = alternating.correspondences(problem.surface, x, "exact", None)
     face, uv = problem.footpoints(c)
     r = _scan_residuals(problem, x, face, uv)
     for _ in range(polish):

@@ -2,69 +2,84 @@
 
 Topology is compiled once on the host into stencils (:func:`plan`); geometry is applied on the
 device by a jit-compiled gather of those stencils, differentiable in the cage.
+
+Every name below is imported when first read, so host-only work (:func:`host_plan`,
+:func:`build_topology`, the direct fit of ``fitting``) never imports JAX.
 """
+
+import importlib
+import sys
+import types
 
 from .startup import guard_start_up
 
 guard_start_up()
 
-from . import analysis, curves, distances, errors, limit, ptex  # noqa: E402
-from .batching import stack_plans  # noqa: E402
-from .compilation_cache import use_compilation_cache  # noqa: E402
-from .errors import SubdivError  # noqa: E402
-from .evaluator import EvalStencil, Evaluator, evaluator  # noqa: E402
-from .host_plan import HostPlan, host_plan  # noqa: E402
-from .mesh import Faces, as_faces  # noqa: E402
-from .plan import Plan, finite_checked, plan  # noqa: E402
-from .plan_file import load_plan, save_plan  # noqa: E402
-from .schemes.base import Scheme  # noqa: E402
-from .schemes.biquartic import Biquartic  # noqa: E402
-from .schemes.butterfly import Butterfly  # noqa: E402
-from .schemes.catmull_clark import CatmullClark  # noqa: E402
-from .schemes.doo_sabin import DooSabin  # noqa: E402
-from .schemes.kobbelt import Kobbelt  # noqa: E402
-from .schemes.loop import Loop  # noqa: E402
-from .schemes.midedge import Midedge  # noqa: E402
-from .schemes.midpoint import Midpoint  # noqa: E402
-from .schemes.sqrt3 import Sqrt3  # noqa: E402
-from .stencil import Stencil  # noqa: E402
-from .subdivide import subdivide  # noqa: E402
-from .topology import Topology, build_topology  # noqa: E402
+#: Each public name: ``(module, attribute)``, or ``(module, None)`` for a submodule.
+_EXPORTS = {
+    "analysis": ("analysis", None),
+    "curves": ("curves", None),
+    "distances": ("distances", None),
+    "errors": ("errors", None),
+    "SubdivError": ("errors", "SubdivError"),
+    "limit": ("limit", None),
+    "ptex": ("ptex", None),
+    "stack_plans": ("batching", "stack_plans"),
+    "use_compilation_cache": ("compilation_cache", "use_compilation_cache"),
+    "EvalStencil": ("evaluator", "EvalStencil"),
+    "Evaluator": ("evaluator", "Evaluator"),
+    "evaluator": ("evaluator", "evaluator"),
+    "HostPlan": ("host_plan", "HostPlan"),
+    "host_plan": ("host_plan", "host_plan"),
+    "Faces": ("mesh", "Faces"),
+    "as_faces": ("mesh", "as_faces"),
+    "Plan": ("plan", "Plan"),
+    "finite_checked": ("plan", "finite_checked"),
+    "plan": ("plan", "plan"),
+    "load_plan": ("plan_file", "load_plan"),
+    "save_plan": ("plan_file", "save_plan"),
+    "Scheme": ("schemes.base", "Scheme"),
+    "Biquartic": ("schemes.biquartic", "Biquartic"),
+    "Butterfly": ("schemes.butterfly", "Butterfly"),
+    "CatmullClark": ("schemes.catmull_clark", "CatmullClark"),
+    "DooSabin": ("schemes.doo_sabin", "DooSabin"),
+    "Kobbelt": ("schemes.kobbelt", "Kobbelt"),
+    "Loop": ("schemes.loop", "Loop"),
+    "Midedge": ("schemes.midedge", "Midedge"),
+    "Midpoint": ("schemes.midpoint", "Midpoint"),
+    "Sqrt3": ("schemes.sqrt3", "Sqrt3"),
+    "Stencil": ("stencil", "Stencil"),
+    "subdivide": ("subdivide", "subdivide"),
+    "Topology": ("topology", "Topology"),
+    "build_topology": ("topology", "build_topology"),
+}
 
-__all__ = [
-    "Biquartic",
-    "Butterfly",
-    "CatmullClark",
-    "DooSabin",
-    "Kobbelt",
-    "Loop",
-    "Midedge",
-    "Midpoint",
-    "Scheme",
-    "Sqrt3",
-    "analysis",
-    "EvalStencil",
-    "Evaluator",
-    "Faces",
-    "HostPlan",
-    "Plan",
-    "Stencil",
-    "SubdivError",
-    "Topology",
-    "as_faces",
-    "build_topology",
-    "curves",
-    "distances",
-    "errors",
-    "evaluator",
-    "finite_checked",
-    "host_plan",
-    "limit",
-    "load_plan",
-    "plan",
-    "ptex",
-    "save_plan",
-    "stack_plans",
-    "subdivide",
-    "use_compilation_cache",
-]
+__all__ = sorted(_EXPORTS)
+
+
+class _Package(types.ModuleType):
+    """This package: its public names imported on first use. A submodule that shares its name
+    with a function (``plan``, ``host_plan``, ``evaluator``, ``subdivide``) does not replace the
+    function when it is imported (as ``from .plan import plan`` in this file would not)."""
+
+    def __getattr__(self, name):
+        try:
+            module, attribute = _EXPORTS[name]
+        except KeyError:
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+        value = importlib.import_module(f"{__name__}.{module}")
+        if attribute is not None:
+            value = getattr(value, attribute)
+        super().__setattr__(name, value)
+        return value
+
+    def __setattr__(self, name, value):
+        if isinstance(value, types.ModuleType) and _EXPORTS.get(name, (None, None))[1] is not None:
+            return  # the import system binding a submodule over the function of the same name
+        super().__setattr__(name, value)
+
+    def __dir__(self):
+        return sorted(set(super().__dir__()) | set(_EXPORTS))
+
+
+sys.modules[__name__].__class__ = _Package

@@ -23,8 +23,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import limit as limit_rules
+from . import limit_stencils
 from .errors import OptionError
-from .level_maps import HostTerm, LevelMap, ParameterMap, padded
+from .host_levels import HostTerm, padded
+from .level_maps import LevelMap, ParameterMap
 from .plan import Plan
 from .stencil import Stencil, layout
 
@@ -130,7 +132,7 @@ def _matrices(plan: Plan, sizes: list[int], term_rows: dict) -> dict:
         for k, t in enumerate(terms):
             out[("term", level, k)] = padded(t.matrix, term_rows[(level, k)], sizes[level])
     if plan.limit_maps is not None:  # the masks the plan holds
-        masks = info.limit if info.limit is not None else limit_rules.masks_from_stencils(plan.limit_maps)
+        masks = info.limit if info.limit is not None else limit_stencils.masks_from_stencils(plan.limit_maps)
         n = sizes[-1]
         for name in ("position", "tangent1", "tangent2"):
             m = getattr(masks, name)
@@ -162,7 +164,7 @@ def _repack(plan: Plan, sizes: list[int], rows: list[int], term_rows: dict, layo
     )
     limit_maps = None
     if plan.limit_maps is not None:
-        limit_maps = limit_rules.LimitStencils(
+        limit_maps = limit_stencils.LimitStencils(
             position=stencil(("limit", "position")) if ("limit", "position") in mats else None,
             tangent1=stencil(("limit", "tangent1")) if ("limit", "tangent1") in mats else None,
             tangent2=stencil(("limit", "tangent2")) if ("limit", "tangent2") in mats else None,

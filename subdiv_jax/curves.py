@@ -80,10 +80,12 @@ import scipy.sparse as sp
 from jaxtyping import Array, Float
 
 from .errors import EmptyMeshError, OptionError, VertexCountError
-from .level_maps import HostLevels, HostTerm, LevelMap, apply, compose, csr, host_maps, packed_level
+from .host_levels import HostLevels, HostTerm, compose, csr, host_maps
+from .level_maps import LevelMap, apply, packed_level
 from .mesh import check_vertices
 from .parameters import override_parameters
-from .stencil import Stencil, weight_dtype
+from .precision import weight_dtype
+from .stencil import Stencil
 
 SCHEMES = ("two_point", "four_point", "chaikin", "bspline")
 EVALUATIONS = ("levels", "factorised")
@@ -203,7 +205,7 @@ class CurveInfo:
     Attributes:
         counts: points at levels ``0..k``.
         tension: the 4-point tension baked into (or initialising) the weights, else ``None``.
-        host_levels: the levels' host matrices (:data:`~subdiv_jax.level_maps.HostLevels`; a
+        host_levels: the levels' host matrices (:data:`~subdiv_jax.host_levels.HostLevels`; a
             learnable tension is a term on the odd rows).
     """
 

@@ -17,10 +17,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import OptionError
-from .level_maps import compose, host_maps
-from .plan import build_levels
+from .host_levels import compose, host_maps
 from .plan_info import PlanInfo
 from .prepared import prepare
+from .refinement import build_levels
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ def host_plan(faces, scheme="loop", levels: int = 1, *, n_vertices: int | None =
     )
     parameters = prep.rules.parameters(prep.topo)
     options = dict(boundary=boundary, evaluation="levels", crease_method=crease_method, **prep.scheme_options)
-    info, _ = build_levels(prep, None, parameters, levels=int(levels), options=options, evaluation="levels",
+    info = build_levels(prep, None, parameters, levels=int(levels), options=options, evaluation="levels",
                            limit=False, tangents=False, tags=None)
     # Plan.matrix()'s parameter values: the tables in the plan's dtype, read back as float64.
     values = {name: np.asarray(np.asarray(table, dtype=prep.dtype), dtype=np.float64) for name, table in parameters.items()}

@@ -5,9 +5,8 @@ A step is a sparse map ``y = base x`` plus, for a scheme's learnable parameters,
 every map a :class:`~subdiv_jax.stencil.Stencil`, so the backward pass gathers too), ``f`` one
 of the named :data:`BASES` (``"x"``, the parameter itself, unless a scheme's weights are not
 affine in it). A plan of ``k`` levels applies its level maps in turn (:func:`refine`), or one
-factorised stencil. On the host a level is its matrices (:class:`HostTerm`); :func:`host_maps`
-gives them with given parameter values, :func:`host_levels_of` reads them back from the device
-tables.
+factorised stencil. On the host a level is its matrices (:mod:`subdiv_jax.host_levels`);
+:func:`packed_level` packs them, :func:`host_levels_of` reads them back from the device tables.
 
 Used by :class:`subdiv_jax.plan.Plan` (Loop's beta on the old vertices, the first rows) and
 :class:`subdiv_jax.curves.CurvePlan` (the 4-point tension on the odd rows, one value for all).
@@ -15,8 +14,7 @@ Used by :class:`subdiv_jax.plan.Plan` (Loop's beta on the old vertices, the firs
 
 from __future__ import annotations
 
-from functools import reduce
-from typing import Callable, NamedTuple
+from typing import Callable
 
 import equinox as eqx
 import jax
@@ -25,15 +23,8 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Int
 
+from .host_levels import BASES, HostLevels, HostTerm
 from .stencil import Stencil, on_device
-
-#: The functions ``f`` of a parameter a term may scale its rows by, by name (plain data in plans
-#: and plan files). A map ``sum_k f_k(x) S_k`` in these is exact, with exact derivatives, in ``x``.
-BASES: dict[str, Callable] = {
-    "x": lambda x: x,
-    "x^2": lambda x: x * x,
-    "x^2/(1+4x)": lambda x: x * x / (1 + 4 * x),
-}
 
 
 class ParameterMap(eqx.Module):
@@ -77,43 +68,6 @@ class LevelMap(eqx.Module):
         return y
 
 
-class HostTerm(NamedTuple):
-    """A :class:`ParameterMap` on the host: its parameter's name, matrix ``[rows, n_in]``, index
-    ``[rows]`` (or ``None``: the table's one entry), ``(start, step)`` rows and basis name."""
-
-    name: str
-    matrix: sp.csr_matrix
-    index: np.ndarray | None
-    rows: tuple[int, int] = (0, 1)
-    basis: str = "x"
-
-
-#: The host form of a plan's levels: ``[(base csr [n_out, n_in], [HostTerm, ...]), ...]``.
-HostLevels = list[tuple[sp.csr_matrix, list[HostTerm]]]
-
-
-def csr(rows, cols, weights, shape) -> sp.csr_matrix:
-    """COO triplets as a canonical CSR matrix (duplicates summed, zeros dropped)."""
-    m = sp.csr_matrix((weights, (rows, cols)), shape=shape)
-    m.sum_duplicates()
-    m.eliminate_zeros()
-    return m
-
-
-def compose(mats: list[sp.csr_matrix], n_in: int) -> sp.csr_matrix:
-    """``mats[-1] @ ... @ mats[0]`` (CSR), the identity ``[n_in, n_in]`` for no matrices."""
-    if not mats:
-        return sp.identity(n_in, format="csr")
-    return reduce(lambda acc, m: (m @ acc).tocsr(), mats[1:], mats[0])
-
-
-def padded(m: sp.spmatrix, rows: int, cols: int) -> sp.csr_matrix:
-    """``m`` with zero rows and columns appended up to ``[rows, cols]``."""
-    m = sp.csr_matrix(m)
-    indptr = np.concatenate([m.indptr, np.full(rows - m.shape[0], m.indptr[-1])])
-    return sp.csr_matrix((m.data, m.indices, indptr), shape=(rows, cols))
-
-
 def packed_level(base: sp.csr_matrix, terms: list[HostTerm], dtype, executor=None) -> Callable[[], LevelMap]:
     """A level's host matrices packed into tables (on ``executor`` threads when given, else now);
     the returned function makes the :class:`LevelMap` (device arrays, in the calling thread)."""
@@ -151,26 +105,6 @@ def working(points: Array) -> Array:
 def apply(level_maps: tuple[LevelMap, ...], composed: Stencil | None, points: Array, params: dict[str, Array]) -> Array:
     """``points [..., n_in, C]`` refined to ``[..., n_out, C]`` (in their own dtype)."""
     return jnp.moveaxis(refine(level_maps, composed, working(points), params), 0, -2).astype(points.dtype)
-
-
-def host_maps(host_levels: HostLevels, values: dict[str, np.ndarray]) -> list[sp.csr_matrix]:
-    """The map of every level, ``base`` plus its terms with the parameter tables ``values``
-    (float64); :func:`compose` multiplies them."""
-    mats = []
-    for base, terms in host_levels:
-        for term in terms:
-            table = BASES[term.basis](values[term.name])
-            scaled = table[0] * term.matrix if term.index is None else sp.diags(table[term.index]) @ term.matrix
-            base = base + _placed(scaled, term.rows, base.shape[0])
-        mats.append(base.tocsr())
-    return mats
-
-
-def _placed(m: sp.spmatrix, rows: tuple[int, int], n_rows: int) -> sp.csr_matrix:
-    """The rows of ``m`` at rows ``start, start + step, ...`` of an ``[n_rows, n_in]`` matrix."""
-    start, step = rows
-    coo = sp.coo_matrix(m)
-    return sp.csr_matrix((coo.data, (start + step * coo.row, coo.col)), shape=(n_rows, m.shape[1]))
 
 
 def host_levels_of(level_maps: tuple[LevelMap, ...], composed: Stencil | None) -> HostLevels:

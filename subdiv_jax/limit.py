@@ -80,21 +80,16 @@ level's topology is never built.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
-import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
-from jaxtyping import Array, Float
 
 from . import creases
 from .errors import OptionError
-from .level_maps import padded
+from .host_levels import padded
 from .limit_rows import RingEntries, Weights
 from .rings import Rings, level_rings
 from .schemes import SCHEMES
-from .stencil import Stencil
 from .topology import Topology
 
 #: Interpolating schemes: the limit map is the identity; the text says why there are no tangents
@@ -114,39 +109,6 @@ class LimitMasks:
     tangent1: sp.csr_matrix | None = None
     tangent2: sp.csr_matrix | None = None
     tangent_error: str | None = None
-
-
-class LimitStencils(eqx.Module):
-    """Device form of :class:`LimitMasks`, held by a plan. ``position`` is ``None`` in a plan that
-    keeps its refined positions and only holds the tangent masks."""
-
-    position: Stencil | None
-    tangent1: Stencil | None
-    tangent2: Stencil | None
-    tangent_error: str | None = eqx.field(static=True, default=None)
-
-    @classmethod
-    def from_masks(cls, masks: LimitMasks, dtype, *, position: bool = True) -> "LimitStencils":
-        def pack(m):
-            return None if m is None else Stencil.from_scipy(m, dtype=dtype)
-
-        return cls(
-            position=pack(masks.position) if position else None,
-            tangent1=pack(masks.tangent1),
-            tangent2=pack(masks.tangent2),
-            tangent_error=masks.tangent_error,
-        )
-
-
-    @classmethod
-    def from_masks_async(cls, masks: LimitMasks, executor, dtype, *, position: bool = True) -> Callable[[], "LimitStencils"]:
-        """:meth:`from_masks` with the tables packed on ``executor`` threads; returns a function
-        that waits for them and makes the device arrays in the calling thread."""
-        def pack(m):
-            return (lambda: None) if m is None else Stencil.from_scipy_async(m, executor, dtype=dtype)
-
-        made = [pack(masks.position if position else None), pack(masks.tangent1), pack(masks.tangent2)]
-        return lambda: cls(position=made[0](), tangent1=made[1](), tangent2=made[2](), tangent_error=masks.tangent_error)
 
 
 def check_scheme(rules, *, learnable: bool) -> None:
@@ -230,23 +192,6 @@ def padded_masks(masks: LimitMasks, n: int) -> LimitMasks:
         return masks
     pad = lambda m: None if m is None else padded(m, n, n)  # noqa: E731
     return LimitMasks(pad(masks.position), pad(masks.tangent1), pad(masks.tangent2), masks.tangent_error)
-
-
-def masks_from_stencils(maps: LimitStencils) -> LimitMasks:
-    """The host masks of a plan's limit stencils (in their dtype; ``position`` ``None`` where the
-    plan keeps its refined positions)."""
-    host = lambda s: None if s is None else s.to_scipy()  # noqa: E731
-    return LimitMasks(host(maps.position), host(maps.tangent1), host(maps.tangent2), maps.tangent_error)
-
-
-def unit_normals(t1: Float[Array, "*b 3"], t2: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
-    """``t1 x t2`` normalised; zero where the cross product vanishes (with zero gradient there)."""
-    if t1.shape[-1] != 3:
-        raise OptionError(f"normals need 3-d points, got {t1.shape[-1]} channels")
-    n = jnp.cross(t1, t2)
-    sq = jnp.sum(n * n, axis=-1, keepdims=True)
-    ok = sq > 0
-    return jnp.where(ok, n / jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
 
 
 def _common(ring: RingEntries, scale_t1: float, corner_scale: float):

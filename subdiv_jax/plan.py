@@ -34,12 +34,15 @@ from jaxtyping import Array, Float, Int
 
 from . import creases as crease_rules
 from . import limit as limit_rules
+from . import limit_stencils
 from .errors import NonFiniteError, OptionError, PerformanceWarning, PrecisionWarning, VertexCountError, outside_stacklevel
-from .level_maps import HostTerm, LevelMap, compose, csr, host_levels_of, host_maps, packed_level, refine, working
+from .host_levels import compose, host_maps
+from .level_maps import LevelMap, host_levels_of, packed_level, refine, working
 from .mesh import Faces, as_faces
 from .parameters import checked_bounds, override_parameters, sharpness_bounds
 from .plan_info import PlanInfo, masks_from_inputs
 from .prepared import Prepared, prepare
+from .refinement import build_levels
 from .schemes import SCHEMES
 from .schemes.base import Scheme
 from .stencil import Stencil, on_device
@@ -66,7 +69,7 @@ class Plan(eqx.Module):
     face_levels: tuple[Int[Array, "faces corners"], ...]
     counts: Int[Array, "levels_plus_1 2"]
     info: PlanInfo = eqx.field(static=True)
-    limit_maps: limit_rules.LimitStencils | None = None
+    limit_maps: limit_stencils.LimitStencils | None = None
     param_bounds: dict[str, Int[Array, "entries 2"]] = eqx.field(default_factory=dict)
 
     def __call__(
@@ -121,7 +124,7 @@ class Plan(eqx.Module):
         """Unit limit normals ``t1 x t2 / |t1 x t2|`` at the limit points of the refined vertices
         (zero where the tangents are parallel); see :meth:`tangents`."""
         t1, t2 = self.tangents(cage, **params)
-        return limit_rules.unit_normals(t1, t2)
+        return limit_stencils.unit_normals(t1, t2)
 
     def with_tangent_masks(self) -> "Plan":
         """This plan with its tangent masks as device leaves (outputs unchanged; the plan itself if
@@ -134,7 +137,7 @@ class Plan(eqx.Module):
         if info.batch is not None:
             raise OptionError("plan.with_tangent_masks() of a stack of plans: stack plans built with tangents=True")
         masks = self._limit_masks()
-        maps = limit_rules.LimitStencils.from_masks(masks, self._dtype(), position=False)
+        maps = limit_stencils.LimitStencils.from_masks(masks, self._dtype(), position=False)
         return Plan(self.level_maps, self.composed, self.params, self.face_levels, self.counts,
                     dataclasses.replace(info, limit=masks), maps, self.param_bounds)
 
@@ -151,7 +154,7 @@ class Plan(eqx.Module):
             )
         return self.info
 
-    def _tangent_maps(self) -> limit_rules.LimitStencils:
+    def _tangent_maps(self) -> limit_stencils.LimitStencils:
         maps = self.limit_maps
         fix = "build it with sj.plan(..., tangents=True) (or limit=True), or take plan.with_tangent_masks() once"
         if maps is None and (self._traced() or self.info.batch is not None):
@@ -160,7 +163,7 @@ class Plan(eqx.Module):
             warnings.warn(PerformanceWarning(
                 f"plan.tangents/plan.normals build the tangent masks on the host at every call of a plan built "
                 f"without them: {fix}"), stacklevel=outside_stacklevel())
-            maps = limit_rules.LimitStencils.from_masks(self._limit_masks(), self._dtype(), position=False)
+            maps = limit_stencils.LimitStencils.from_masks(self._limit_masks(), self._dtype(), position=False)
         if maps.tangent1 is None:
             raise OptionError(f"no limit tangents: {maps.tangent_error}")
         return maps
@@ -174,7 +177,7 @@ class Plan(eqx.Module):
         if info.limit is not None:
             return info.limit
         if self.limit_maps is not None and self.limit_maps.position is not None:
-            return limit_rules.masks_from_stencils(self.limit_maps)
+            return limit_stencils.masks_from_stencils(self.limit_maps)
         return masks_from_inputs(info, self._host_faces(0))
 
     def _host_faces(self, level: int) -> Faces:
@@ -185,7 +188,7 @@ class Plan(eqx.Module):
         return as_faces(self.faces_at(level), int(self.counts[level, 0]))
 
     def _host_levels(self) -> list:
-        """Host matrices of the levels (:data:`~subdiv_jax.level_maps.HostLevels`): the plan's
+        """Host matrices of the levels (:data:`~subdiv_jax.host_levels.HostLevels`): the plan's
         own, or read back from its tables (a loaded or stacked plan)."""
         info = self._host("the host matrices")
         return info.host_levels if info.host_levels is not None else host_levels_of(self.level_maps, self.composed)
@@ -333,7 +336,7 @@ def _apply(plan: Plan, cage: Array, params: dict[str, Array]) -> Array:
 
 
 @jax.jit
-def _apply_tangents(plan: Plan, maps: limit_rules.LimitStencils, cage: Array, params: dict[str, Array]):
+def _apply_tangents(plan: Plan, maps: limit_stencils.LimitStencils, cage: Array, params: dict[str, Array]):
     x = _refine(plan, working(cage), params)
     return tuple(jnp.moveaxis(m(x), 0, -2).astype(cage.dtype) for m in (maps.tangent1, maps.tangent2))
 
@@ -458,10 +461,12 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
                    tags) -> Plan:
     """Run the scheme level by level and pack the stencils (the host half of :func:`plan`)."""
     dtype = prep.dtype
-    info, pending = build_levels(prep, packer, parameters, levels=levels, options=options, evaluation=evaluation,
-                                 limit=limit, tangents=tangents, tags=tags)
+    pending = []  # each level's tables, packed on the packer's threads while the next level refines
+    on_level = (lambda base, terms: pending.append(packed_level(base, terms, dtype, packer))) if evaluation == "levels" else None
+    info = build_levels(prep, packer, parameters, levels=levels, options=options, evaluation=evaluation,
+                        limit=limit, tangents=tangents, tags=tags, on_level=on_level)
     masks = limit or tangents
-    made_limit = (limit_rules.LimitStencils.from_masks_async(info.limit, packer, dtype, position=limit) if masks
+    made_limit = (limit_stencils.LimitStencils.from_masks_async(info.limit, packer, dtype, position=limit) if masks
                   else lambda: None)
     face_levels = tuple(on_device(f.as_array(), np.int32) for f in info.faces)
     counts = on_device([(f.n_vertices, f.n_faces) for f in info.faces], np.int32)
@@ -477,62 +482,3 @@ def _refine_levels(prep: Prepared, packer, parameters, *, levels, options, evalu
         bounds["crease_sharpness"] = on_device(sharpness_bounds(parameters["crease_sharpness"], levels))
     return Plan(level_maps=maps, composed=None, params=params, face_levels=face_levels, counts=counts, info=info,
                 limit_maps=limit_maps, param_bounds=bounds)
-
-
-def build_levels(prep: Prepared, packer, parameters, *, levels, options, evaluation, limit, tangents,
-                 tags) -> tuple[PlanInfo, list]:
-    """The scheme run level by level: the :class:`PlanInfo` (faces, host matrices, limit masks)
-    and, for ``evaluation="levels"`` with a ``packer`` (an executor), each level's tables packed on
-    its threads (:func:`~subdiv_jax.level_maps.packed_level`; none without a packer)."""
-    rules, topo, sharp, base_faces, dtype = prep.rules, prep.topo, prep.sharp, prep.faces, prep.dtype
-    all_faces: list[Faces] = [base_faces]
-    host_levels = []
-    pending = []
-    masks = limit or tangents
-    limit_masks = limit_rules.limit_masks(rules, topo, sharp, 0) if masks and levels == 0 else None
-    pending_masks = None
-    for level in range(levels):
-        step = rules.refine(topo, sharp, level)
-        if masks and level + 1 == levels:
-            # The last level's masks, read from this level (its topology is never built), on a
-            # packer thread while this one assembles and packs the level's own stencils.
-            pending_masks = packer.submit(limit_rules.child_limit_masks, rules, topo, sharp, step, level)
-        base = step.level_matrix(topo.n_vertices)
-        terms = []
-        for term in step.terms:
-            n = int(term.index.shape[0])
-            terms.append(HostTerm(term.name, csr(term.rows, term.cols, term.weights, (n, topo.n_vertices)), term.index,
-                                  basis=term.basis))
-        if tags is not None:
-            found, base = crease_rules.sharpness_terms(
-                lambda nudged: rules.refine(topo, nudged, level), topo, sharp, tags,
-                parameters["crease_sharpness"], base,
-            )
-            terms += [HostTerm("crease_sharpness", m, idx) for m, idx in found]
-        host_levels.append((base, terms))
-        if evaluation == "levels" and packer is not None:
-            pending.append(packed_level(base, terms, dtype, packer))
-        all_faces.append(step.faces)
-        if level + 1 < levels:
-            child = step.child_topology()
-            sharp = step.child_sharpness(child, sharp.method)
-            if tags is not None:
-                tags = crease_rules.child_edge_tags(topo, tags, child)
-            topo = child
-    if pending_masks is not None:
-        limit_masks = pending_masks.result()
-    info = PlanInfo(
-        scheme=prep.scheme,
-        levels=levels,
-        options=options,
-        faces=tuple(all_faces),
-        n_vertices=tuple(f.n_vertices for f in all_faces),
-        limit_positions=limit,
-        host_levels=host_levels,
-        report=prep.report,
-        evaluation=evaluation,
-        dtype=dtype,
-        tags={k: None if v is None else np.asarray(v) for k, v in prep.tags.items()},
-        limit=limit_masks,
-    )
-    return info, pending

@@ -29,7 +29,7 @@ import zipfile
 import jax
 import numpy as np
 
-from . import limit as limit_rules
+from . import limit_stencils
 from .errors import MeshFileError, OptionError
 from .level_maps import LevelMap, ParameterMap
 from .plan import Plan
@@ -38,7 +38,7 @@ from .stencil import Stencil, Table
 
 #: Version of the file layout written by :func:`save_plan`.
 FORMAT = 1
-_MODULES = {cls.__name__: cls for cls in (Plan, LevelMap, ParameterMap, Stencil, Table, limit_rules.LimitStencils)}
+_MODULES = {cls.__name__: cls for cls in (Plan, LevelMap, ParameterMap, Stencil, Table, limit_stencils.LimitStencils)}
 
 
 def save_plan(file, plan: Plan) -> None:

@@ -31,7 +31,7 @@ class PlanInfo:
     Attributes:
         n_vertices: vertex count of every level ``0..k`` (padded sizes for a bucketed plan).
         faces: host :class:`Faces` of every level, ``None`` for a loaded plan (its leaves hold them).
-        host_levels: the levels' host matrices (:data:`subdiv_jax.level_maps.HostLevels`),
+        host_levels: the levels' host matrices (:data:`subdiv_jax.host_levels.HostLevels`),
             ``None`` for a loaded or stacked plan (read back from its tables).
         limit: the last level's :class:`~subdiv_jax.limit.LimitMasks` when built with the plan
             (``limit=True`` or ``tangents=True``), else ``None``.

@@ -16,9 +16,9 @@ import numpy as np
 from . import creases as crease_rules
 from .errors import NonManifoldVertexWarning, OptionError, outside_stacklevel
 from .mesh import Faces, as_faces, require_arity
+from .precision import weight_dtype
 from .schemes import SCHEMES, named
 from .schemes.base import Scheme
-from .stencil import weight_dtype
 from .topology import Topology, build_topology
 
 BOUNDARY_MODES = ("edge_only", "edge_and_corner")

@@ -39,6 +39,7 @@ from jax.interpreters import ad, batching, mlir
 from jaxtyping import Array, Float, Int
 
 from .backward_chains import backward_chain
+from .precision import WEIGHT_BITS, weight_dtype
 from .table_packing import Packed, layout, pack
 
 # Tables up to this width are applied as unrolled column gathers; wider ones in a loop over blocks.
@@ -50,27 +51,6 @@ _BLOCK = 8
 # sums: shorter chains of dependent additions for the wide transposed rows (about 15% faster).
 # The forward map keeps one sum in column order.
 _PARTIAL_SUMS = 4
-
-
-#: Float dtypes a table's weights may have, with the unsigned type that holds their bits.
-WEIGHT_BITS = {np.dtype(np.float32): np.dtype(np.uint32), np.dtype(np.float64): np.dtype(np.uint64)}
-
-
-def weight_dtype(dtype) -> np.dtype:
-    """The float dtype weights of ``dtype`` are stored in (float32, or float64 under x64).
-
-    Raises:
-        OptionError: ``dtype`` is not float32 or float64.
-    """
-    from .errors import OptionError
-
-    try:
-        want = np.dtype(jnp.result_type(float) if dtype is None else dtype)
-    except TypeError:
-        raise OptionError(f"dtype must be float32 or float64 (the stencil weights' precision), got {dtype!r}") from None
-    if want not in WEIGHT_BITS:
-        raise OptionError(f"dtype must be float32 or float64 (the stencil weights' precision), got {want.name}")
-    return np.dtype(jax.dtypes.canonicalize_dtype(want))
 
 
 def on_device(values: np.ndarray, dtype=None) -> Array:

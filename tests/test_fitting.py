@@ -20,7 +20,7 @@ from conftest import bowtie, load_scan
 
 import fitting
 import subdiv_jax as sj
-from fitting import adaptive, cage, correspond, direct, losses, solve
+from fitting import adaptive, alternating, cage, correspond, direct, losses, residuals, solve
 from fitting.targets import from_mesh, from_points
 from subdiv_jax import errors as sj_errors
 
@@ -429,29 +429,31 @@ def test_recovers_a_known_cage(recovered, truth):
     assert np.array_equal(result.faces, CAGE_F)
 
 
-def _direct_problem(truth) -> solve.Problem:
+def _direct_problem(truth) -> alternating.Problem:
     """The known cage's level problem: its plan and the scan (points and mesh) of its surface."""
     target, surf, faces = truth
     from scipy.spatial import cKDTree
 
     plan = sj.plan(CAGE_F, "loop", LEVELS)
-    return solve.Problem(plan=plan, cage_faces=CAGE_F, points=target.points, normals=target.normals,
+    return alternating.Problem(plan=plan, cage_faces=CAGE_F, points=target.points, normals=target.normals,
                          tree=cKDTree(target.points), scan_index=correspond.ClosestPoints(surf, faces))
 
 
 def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
     """``solver="direct"``: with the correspondences and robust weights frozen, its cage zeroes
-    the gradient of the same energy the optimistix solvers minimise (:func:`losses.residuals`),
+    the gradient of the same energy the optimistix solvers minimise (:func:`residuals.residuals`),
     with the surface-to-scan, point-to-point and fairness terms and a robust loss all on."""
     problem = _direct_problem(truth)
-    loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=0.5, s2t_point_weight=0.1, fairness=1e-3,
+    loop = alternating.LoopSettings(tangent_weight=1e-3, s2t_weight=0.5, s2t_point_weight=0.1, fairness=1e-3,
                               fairness_of="displacement", robust="cauchy", robust_scale=None, max_iterations=1,
                               tol=0.0, search="exact", candidates=None)
     x0 = _perturbed(0.08)
-    c = solve.correspondences(problem, x0, "exact", None)
-    x = direct.DirectSolver(problem).minimiser(c, solve.row_weights(problem, x0, c, loop))
-    terms = solve.build_terms(problem, x0, c, loop)[0]
-    energy = lambda y: sum(jnp.sum(r**2) for r in losses.residuals(y, terms))  # noqa: E731
+    c = alternating.correspondences(problem, x0, "exact", None)
+    weights = alternating.row_weights(problem, x0, c, loop)
+    x = direct.DirectSolver(problem).minimiser(c, weights)
+    laplacian = sj.Stencil.from_scipy(problem.laplacian, dtype=jnp.float64)
+    terms = solve.build_terms(problem, x0, c, loop, weights, laplacian)[0]
+    energy = lambda y: sum(jnp.sum(r**2) for r in residuals.residuals(y, terms))  # noqa: E731
     g0, g = (float(jnp.abs(jax.grad(energy)(jnp.asarray(y))).max()) for y in (x0, x))
     assert g < 1e-9 * g0, (g, g0)
     assert float(energy(x)) < 0.05 * float(energy(x0))
@@ -460,12 +462,12 @@ def test_direct_solve_is_the_minimiser_of_the_frozen_energy(truth):
 def _l2_system(truth):
     """``(problem, x0, correspondences, row weights)`` of one plain (L2) outer iteration."""
     problem = _direct_problem(truth)
-    loop = solve.LoopSettings(tangent_weight=1e-3, s2t_weight=1.0, s2t_point_weight=0.0, fairness=1e-4,
+    loop = alternating.LoopSettings(tangent_weight=1e-3, s2t_weight=1.0, s2t_point_weight=0.0, fairness=1e-4,
                               fairness_of="displacement", robust="l2", robust_scale=None, max_iterations=1,
                               tol=0.0, search="exact", candidates=None)
     x0 = _perturbed(0.08)
-    c = solve.correspondences(problem, x0, "exact", None)
-    return problem, x0, c, solve.row_weights(problem, x0, c, loop)
+    c = alternating.correspondences(problem, x0, "exact", None)
+    return problem, x0, c, alternating.row_weights(problem, x0, c, loop)
 
 
 def test_cholmod_and_superlu_give_the_same_solution(truth, monkeypatch):
@@ -511,13 +513,13 @@ def test_fixed_grams_are_the_weighted_products(monkeypatch):
 
 
 def test_correspondences_bounded_by_the_previous_round_are_the_same(truth):
-    """:func:`solve.correspondences` given the previous round's triangles (the fit's rounds after
+    """:func:`alternating.correspondences` given the previous round's triangles (the fit's rounds after
     the first) finds the same footpoints as without, to the last bit."""
     problem = _direct_problem(truth)
     x0, x1 = _perturbed(0.08), _perturbed(0.05)
-    before = solve.correspondences(problem, x0, "bvh", None)
-    free = solve.correspondences(problem, x1, "bvh", None)
-    bounded = solve.correspondences(problem, x1, "bvh", None, before["face"])
+    before = alternating.correspondences(problem, x0, "bvh", None)
+    free = alternating.correspondences(problem, x1, "bvh", None)
+    bounded = alternating.correspondences(problem, x1, "bvh", None, before["face"])
     assert np.any(bounded["face"] != before["face"])
     for key in free:
         np.testing.assert_array_equal(bounded[key], free[key], err_msg=key)
@@ -549,7 +551,7 @@ def test_level_system_gives_the_general_assembly_to_the_last_bit(truth, monkeypa
         y = fast.minimiser(c, weights)
         np.testing.assert_array_equal(y, _general_minimiser(general, c, weights))
         x = y
-        c = solve.correspondences(problem, x, "exact", None)
+        c = alternating.correspondences(problem, x, "exact", None)
     assert fast.system.factor is not None  # kept
     monkeypatch.setattr(direct, "factorisation", lambda: "superlu")  # its own order follows the storage
     by_superlu = direct.DirectSolver(problem).minimiser(c, weights)
@@ -596,7 +598,7 @@ def test_metis_order_solves_the_same_system(truth, monkeypatch):
     # each vertex's three unknowns (c * N + v) side by side
     assert np.array_equal(perm.reshape(-1, 3) % len(x0), np.repeat(perm[::3] % len(x0), 3).reshape(-1, 3))
     assert np.abs(x - y).max() <= 1e-9 * np.abs(x).max()
-    by_metis.minimiser(solve.correspondences(problem, y, "exact", None), weights)
+    by_metis.minimiser(alternating.correspondences(problem, y, "exact", None), weights)
     assert by_metis.order.perm is perm
     # an order is never applied to a system of another size: it is found anew
     small = sp.identity(3 * len(x0) - 3, format="csc")

@@ -12,9 +12,10 @@ from conftest import CUBE_F, CUBE_V, padded_queries
 
 import fitting
 import subdiv_jax as sj
-from fitting import lifted, limit_surface, solve
+from fitting import lifted, limit_surface
 from fitting.targets import from_points
 from subdiv_jax import errors as sj_errors
+from subdiv_jax.precision import float64
 
 LEVELS = 2
 # Query counts: the limit surface's programs are compiled per bucket of queries
@@ -85,7 +86,7 @@ def _samples(v, f, scheme, m, seed=1):
 @pytest.mark.parametrize("scheme", sorted(CAGES))
 def test_limit_surface_matches_the_evaluator_and_finite_differences(scheme):
     v, f = CAGES[scheme]()
-    with solve.float64():
+    with float64():
         surface = limit_surface.LimitSurface(f, scheme, LEVELS)
         _, fid, uv = _samples(v, f, scheme, N_QUERIES)
         uv = 0.05 + 0.9 * uv
@@ -113,7 +114,7 @@ def test_refined_triangle_corners_map_to_their_limit_points(scheme):
     from fitting.targets import triangulate
 
     v, f = CAGES[scheme]()
-    with solve.float64():
+    with float64():
         for levels in (1, 2):
             surface = limit_surface.LimitSurface(f, scheme, levels)
             plan = sj.plan(f, scheme, levels, limit=True)
@@ -129,7 +130,7 @@ def test_walk_crosses_faces_continuously(scheme):
     """A point just inside an edge, stepped across it: the walked point is where the first-order
     expansion in its old face says (to second order in the step), in another ptex face."""
     v, f = CAGES[scheme]()
-    with solve.float64():
+    with float64():
         surface = limit_surface.LimitSurface(f, scheme, LEVELS)
         _, fid, uv = _samples(v, f, scheme, N_QUERIES)
         uv = 0.2 + 0.6 * uv if scheme == "catmull_clark" else np.where(uv.sum(1, keepdims=True) > 0.8, uv / 2, uv)
@@ -151,7 +152,7 @@ def test_query_sizes_share_a_bucket_and_compile_once():
     v, f = _loop_cage()
     assert [limit_surface.bucket(n) for n in (1, 16, 17, 300, 20_000, 20_480, 20_481)] == [
         16, 16, 18, 320, 20_480, 20_480, 22_528]
-    with solve.float64():
+    with float64():
         surface = limit_surface.LimitSurface(f, "loop", LEVELS)
         _, fid, uv = _samples(v, f, "loop", N_QUERIES)
         first = surface.weights(fid, uv)
@@ -180,7 +181,7 @@ def test_lifted_recovers_a_known_cage_exactly(scheme):
     assert result.report["method"] == "lifted"
     assert len(result.report["energy_history"]) == sum(h["solver_result"] == "accepted" for h in result.report["history"]) + 1
     # what is written: the refined mesh with limit positions
-    with solve.float64():
+    with float64():
         written = np.asarray(sj.plan(f, scheme, LEVELS, limit=True)(result.vertices))
     np.testing.assert_allclose(result.surface_vertices, written, atol=1e-12)
 
@@ -190,7 +191,7 @@ def test_footpoints_started_on_the_wrong_faces_walk_back(scheme):
     v, f = CAGES[scheme]()
     # 500 points, as the exact recovery above: the same query-count buckets, the same programs.
     points, fid, uv = _samples(v, f, scheme, N_QUERIES)
-    with solve.float64():
+    with float64():
         surface = limit_surface.LimitSurface(f, scheme, LEVELS)
         # every footpoint pushed a third of a face away, many onto another face
         wrong_f, wrong_uv = surface.walk_footpoints(fid, uv, np.full((len(fid), 2), 0.3))
@@ -271,7 +272,7 @@ def test_subdiv_fit_method_lifted_writes_the_limit_surface(tmp_path, capsys):
 
     cv, cf = load_mesh(out / "cage.obj")
     sv = load_mesh(out / "surface.obj")[0]
-    with solve.float64():
+    with float64():
         limit = np.asarray(sj.plan(cf, "loop", 2, n_vertices=len(cv), limit=True)(np.asarray(cv, dtype=np.float64)))
     np.testing.assert_allclose(sv, limit, atol=1e-5)  # the OBJ's printed precision
     assert report["metrics"]["hausdorff"] < 0.1

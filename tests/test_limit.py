@@ -20,7 +20,7 @@ from opensubdiv_refs import load, match, ref_faces, ref_files
 import subdiv_jax as sj
 from subdiv_jax.errors import OptionError, PerformanceWarning
 from subdiv_jax.limit import plan_masks as limit_masks
-from subdiv_jax.limit import unit_normals
+from subdiv_jax.limit_stencils import unit_normals
 from subdiv_jax.schemes import SCHEMES
 
 CC = "catmull_clark"
@@ -414,6 +414,7 @@ def test_tangent_masks_are_built_once(monkeypatch):
     never per ``tangents``/``normals`` call of such plans; a plan without them rebuilds them at
     every call and says so (a PerformanceWarning naming the fix)."""
     import subdiv_jax.limit as limit_module
+    import subdiv_jax.limit_stencils as stencils_module
 
     built, packed = [], []
     # Masks of a level, or of the child level of a step (the plan's last level); packed now or on threads.
@@ -421,8 +422,8 @@ def test_tangent_masks_are_built_once(monkeypatch):
         real = getattr(limit_module, name)
         monkeypatch.setattr(limit_module, name, lambda *a, real=real, **k: built.append(1) or real(*a, **k))
     for name in ("from_masks", "from_masks_async"):
-        real = getattr(limit_module.LimitStencils, name).__func__
-        monkeypatch.setattr(limit_module.LimitStencils, name,
+        real = getattr(stencils_module.LimitStencils, name).__func__
+        monkeypatch.setattr(stencils_module.LimitStencils, name,
                             classmethod(lambda cls, *a, real=real, **k: packed.append(1) or real(cls, *a, **k)))
     v, f = perturbed("tetrahedron")
     p = sj.plan(f, "loop", 2, tangents=True)

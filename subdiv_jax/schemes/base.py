@@ -19,7 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..creases import Sharpness
-from ..level_maps import csr
+from ..host_levels import csr
 from ..mesh import Faces
 from ..topology import Topology, build_topology
 
@@ -29,7 +29,7 @@ class ParameterTerm:
     """``out[:n] += f(table)[index] * (M x)`` for a learnable ``table`` called ``name``.
 
     ``rows, cols, weights`` are the COO of ``M`` (``[n, n_parent]``); ``index`` is ``[n]``;
-    ``f`` is the function named ``basis`` in :data:`subdiv_jax.level_maps.BASES` (default
+    ``f`` is the function named ``basis`` in :data:`subdiv_jax.host_levels.BASES` (default
     ``"x"``: the table itself). Weights that are affine in a parameter split into a constant part
     (in the level map) and such a term, so the map stays linear in the cage and differentiable in
     the parameter; weights that are not split into one term per basis function.

@@ -184,7 +184,7 @@ class Kobbelt(Scheme):
 def tension_maps(topo: Topology, sharp_edge, corner, crease, n_sharp) -> dict[str, tuple[sp.csr_matrix, sp.csr_matrix]]:
     """The edge-point ``[E, V]`` and face-point ``[F, V]`` maps as ``sum_k f_k(w) M_k``, exact for
     every tension ``w > -1/4``: ``{basis name: (edge part, face part)}``, the bases those of
-    :data:`subdiv_jax.level_maps.BASES` (``"1"``: the constant part).
+    :data:`subdiv_jax.host_levels.BASES` (``"1"``: the constant part).
 
     The virtual vertices are affine in ``lam``, so the points beyond are ``B0 + lam B1`` and the
     edge points ``E0 + w E1 + w lam E2`` (``E0 = (p1 + p2) / 2``, ``E1 = p1 + p2 - S B0``,
