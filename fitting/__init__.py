@@ -9,8 +9,10 @@
 One idea per module: :mod:`~fitting.targets` (scans: loading, area-uniform sampling with
 normals), :mod:`~fitting.cage` (initial cage by topology-preserving decimation, repaired to a
 manifold), :mod:`~fitting.quadcage` (quad-dominant cages for the polygon schemes),
-:mod:`~fitting.correspond` (exact footpoints), :mod:`~fitting.losses` (the energy),
-:mod:`~fitting.solve` (optimistix inside an outer footpoint loop), :mod:`~fitting.lifted` (cage and
+:mod:`~fitting.correspond` (exact footpoints), :mod:`~fitting.losses` (the energy, on the host)
+and :mod:`~fitting.residuals` (the same in JAX), :mod:`~fitting.alternating` (the outer footpoint
+loop around a direct solve, :mod:`~fitting.direct`, or an optimistix one, :mod:`~fitting.solve`),
+:mod:`~fitting.lifted` (cage and
 limit-surface footpoints jointly, ``method="lifted"``) on :mod:`~fitting.limit_surface` (the device
 patch table and ptex walk in bucketed shapes), :mod:`~fitting.adaptive` (grow the cage until a
 tolerance is met), :mod:`~fitting.report` (metrics and picture, drawn by :mod:`~fitting.render`),

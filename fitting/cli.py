@@ -107,6 +107,10 @@ def run(args: argparse.Namespace) -> int:
     if args.max_time is not None:
         overrides["max_time"] = args.max_time
     options = FitOptions(**overrides)  # option errors before any work
+    if options.method == "lifted" or options.solver != "direct":  # the methods that run on JAX
+        from subdiv_jax.startup import import_guarded
+
+        import_guarded("fitting.lifted" if options.method == "lifted" else "fitting.solve")
     if args.tolerance is not None and not (0 < args.tolerance < 1):
         raise OptionError(f"--tolerance must be between 0 and 1 (a fraction of the diagonal), got {args.tolerance}")
     start = time.perf_counter()

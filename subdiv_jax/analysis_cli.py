@@ -65,6 +65,9 @@ def parse_valences(text: str) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from .startup import import_guarded
+
+    import_guarded("jax", "subdiv_jax.analysis")
     from . import analysis
 
     curve = args.scheme in analysis.curve_schemes()

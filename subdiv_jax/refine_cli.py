@@ -61,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
     """Refine ``args.input`` into ``args.output``; returns the exit status."""
     import numpy as np
 
+    from .startup import import_guarded
+
+    import_guarded("jax", "subdiv_jax.plan")
     from .io import check_output_path, load_mesh, save_mesh
     from .plan import plan as make_plan
     from .prepared import check_output_size

@@ -53,3 +53,13 @@ def test_a_late_interrupt_is_ignored_once_the_work_is_done(monkeypatch):
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, before)
+
+
+def test_import_guarded_is_a_plain_import_outside_the_command():
+    """``import_guarded`` switches Ctrl-C to the start-up rule only in the command's process
+    (refine, analyze and the JAX-based fit methods import JAX under it); here it just imports."""
+    from subdiv_jax.startup import import_guarded
+
+    before = signal.getsignal(signal.SIGINT)
+    import_guarded("json", "subdiv_jax.mesh")
+    assert signal.getsignal(signal.SIGINT) is before and "subdiv_jax.mesh" in sys.modules
