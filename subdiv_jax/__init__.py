@@ -8,6 +8,7 @@ Every name below is imported when first read, so host-only work (:func:`host_pla
 """
 
 import importlib
+import importlib.util
 import sys
 import types
 
@@ -58,15 +59,15 @@ __all__ = sorted(_EXPORTS)
 
 
 class _Package(types.ModuleType):
-    """This package: its public names imported on first use. A submodule that shares its name
+    """This package: its public names (and any submodule, ``sj.io``) imported on first use. A
+    submodule that shares its name
     with a function (``plan``, ``host_plan``, ``evaluator``, ``subdivide``) does not replace the
     function when it is imported (as ``from .plan import plan`` in this file would not)."""
 
     def __getattr__(self, name):
-        try:
-            module, attribute = _EXPORTS[name]
-        except KeyError:
-            raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+        module, attribute = _EXPORTS.get(name, (name, None))  # any submodule, too (sj.schemes, sj.io)
+        if name not in _EXPORTS and (name.startswith("_") or importlib.util.find_spec(f"{__name__}.{name}") is None):
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
         value = importlib.import_module(f"{__name__}.{module}")
         if attribute is not None:
             value = getattr(value, attribute)

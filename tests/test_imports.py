@@ -37,9 +37,10 @@ import subdiv_jax as sj
 first = {LOADED}
 p = sj.host_plan([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]], "loop", 2)
 topo = sj.build_topology(sj.as_faces(p.faces))
-print(json.dumps(dict(first=first, after={LOADED}, shape=list(p.matrix().shape), faces=int(topo.n_faces))))
+print(json.dumps(dict(first=first, after={LOADED}, shape=list(p.matrix().shape), faces=int(topo.n_faces),
+                      loop="loop" in sj.schemes.SCHEMES)))
 """)
-    assert got == dict(first=[], after=[], shape=[34, 4], faces=64)
+    assert got == dict(first=[], after=[], shape=[34, 4], faces=64, loop=True)
 
 
 def test_the_default_fit_and_the_command_load_no_jax(tmp_path):
@@ -122,5 +123,6 @@ def test_public_names_are_the_functions_after_their_modules_load():
     assert sj.plan is plan and callable(sj.host_plan) and callable(sj.evaluator)
     assert all(hasattr(sj, name) for name in sj.__all__)
     assert set(sj.__all__) <= set(dir(sj))
+    assert callable(sj.io.load_mesh)  # a submodule read as an attribute, as before
     with pytest.raises(AttributeError, match="has no attribute 'no_such_name'"):
         sj.no_such_name  # noqa: B018
