@@ -60,9 +60,9 @@ __all__ = sorted(_EXPORTS)
 
 class _Package(types.ModuleType):
     """This package: its public names (and any submodule, ``sj.io``) imported on first use. A
-    submodule that shares its name
-    with a function (``plan``, ``host_plan``, ``evaluator``, ``subdivide``) does not replace the
-    function when it is imported (as ``from .plan import plan`` in this file would not)."""
+    submodule that shares its name with a function (``plan``, ``host_plan``, ``evaluator``,
+    ``subdivide``) does not replace the function when it is imported (as ``from .plan import plan``
+    in this file would not)."""
 
     def __getattr__(self, name):
         module, attribute = _EXPORTS.get(name, (name, None))  # any submodule, too (sj.schemes, sj.io)
