@@ -65,6 +65,31 @@ _CHUNK = 16384
 _BVH_BLOCK = 1 << 16
 #: A hit's triangle (``map`` of it: 0.9x a generator's time, 8.0 against 8.8 ms for 64k hits).
 _PRIMITIVE = operator.attrgetter("primitive_index")
+#: Bits a coordinate of :func:`spatial_order`'s grid (1024 cells an axis: a 30-bit Morton code).
+_ORDER_BITS = 10
+
+
+def spatial_order(p: np.ndarray) -> np.ndarray:
+    """``[M]`` an order of the points ``p [M, 3]`` along a Morton (Z-order) curve of a
+    ``2^10``-cell grid over their bounding box: neighbours in it are near in space, so a tree
+    query of the points in this order finds its nodes in cache (fcpw: 0.5x the time of the
+    fit's 20,000 scan points, drawn in random order, on spot's 128k refined triangles)."""
+    if len(p) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = p.min(axis=0)
+    size = float((p.max(axis=0) - lo).max())
+    cells = (1 << _ORDER_BITS) - 1
+    grid = ((p - lo) * (cells / size if size > 0 else 0.0)).astype(np.int64)
+    np.clip(grid, 0, cells, out=grid)
+    code = np.zeros(len(p), dtype=np.int64)
+    for axis in range(3):
+        v = grid[:, axis]  # spread the 10 bits three apart: bit b to bit 3b
+        v = (v | (v << 16)) & 0x030000FF
+        v = (v | (v << 8)) & 0x0300F00F
+        v = (v | (v << 4)) & 0x030C30C3
+        v = (v | (v << 2)) & 0x09249249
+        code |= v << axis
+    return np.argsort(code, kind="stable")
 
 
 @dataclass(frozen=True)
@@ -207,6 +232,7 @@ class ClosestPoints:
         self.tree = tree
         self._aabb = None
         self._bvh = None
+        self._last = None  # [M] the triangles of the last "bvh" query (query's warm start)
         self._tiers = None
 
     def query(self, points, *, search: str = "exact", within=None, previous=None) -> Footpoints:
@@ -218,14 +244,21 @@ class ClosestPoints:
         triangle that near is searched again without), the others ignore it. ``previous [M]``:
         triangles found before (``"bvh"`` only, instead of ``within``): the distances to them
         bound the search, and their projections are kept where it finds the same triangle (the
-        same footpoints as without, one projection fewer)."""
+        same footpoints as without, one projection fewer). A ``"bvh"`` query given neither takes
+        the triangles of this index's last ``"bvh"`` query as ``previous`` where that had as many
+        points (the fit's queries of the moving refined vertices against the scan: 0.6-0.7x the
+        time at scale); the result is the same."""
         if search not in SEARCHES:
             raise OptionError(f"search must be one of {SEARCHES}, got {search!r}")
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if search == "bvh":
             if not np.isfinite(p).all():
                 raise FitError(f"closest points asked for {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
-            return self._bvh_query(p, within, previous)
+            if within is None and previous is None and self._last is not None and len(self._last) == len(p):
+                previous = self._last
+            fp = self._bvh_query(p, within, previous)
+            self._last = fp.face.copy()
+            return fp
         if search == "exact":
             d2, face, closest = self._exact(p)
             corners = self.vertices[self.triangles[face]]
@@ -239,26 +272,35 @@ class ClosestPoints:
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
 
     def _bvh_query(self, p, within, previous=None) -> Footpoints:
-        """The ``"bvh"`` search of ``p [M, 3]`` (finite), in blocks of :data:`_BVH_BLOCK` points;
-        ``previous [M]``: earlier triangles, projected onto first (:meth:`query`)."""
+        """The ``"bvh"`` search of ``p [M, 3]`` (finite), in :func:`spatial_order` and in blocks of
+        :data:`_BVH_BLOCK` points; ``previous [M]``: earlier triangles, projected onto first
+        (:meth:`query`). Every point's result is its own: the order changes the time, not the result."""
         m = len(p)
         within = None if within is None else np.asarray(within, dtype=np.float64)
         if previous is not None:
             previous = np.asarray(previous, dtype=np.int64)
             if previous.shape != (m,):
                 raise ValueError(f"previous must hold one triangle per point, got {previous.shape} for {m} points")
+        order = spatial_order(p)
         closest, d2, face, bary = np.empty((m, 3)), np.empty(m), np.empty(m, dtype=np.int64), np.empty((m, 3))
         for s in range(0, m, _BVH_BLOCK):
-            e = min(s + _BVH_BLOCK, m)
-            bound = None if within is None else within[s:e]
+            at = order[s:s + _BVH_BLOCK]  # a block of neighbours, written back to their rows
+            q = p[at]
+            bound = None if within is None else within[at]
             if previous is not None:  # the projections onto the earlier triangles bound the search
-                bary[s:e], d2[s:e] = _project(p[s:e], self.vertices[self.triangles[previous[s:e]]])
-                bound = np.sqrt(d2[s:e])
-            face[s:e] = self._bvh_faces(p[s:e], bound)
-            corners = self.vertices[self.triangles[face[s:e]]]
-            moved = slice(None) if previous is None else np.flatnonzero(face[s:e] != previous[s:e])
-            bary[s:e][moved], d2[s:e][moved] = _project(p[s:e][moved], corners[moved])
-            closest[s:e] = np.einsum("mi,mij->mj", bary[s:e], corners)
+                corners = self.vertices[self.triangles[previous[at]]]
+                w, dd = _project(q, corners)
+                bound = np.sqrt(dd)
+            found = self._bvh_faces(q, bound)
+            if previous is None:
+                corners = self.vertices[self.triangles[found]]
+                w, dd = _project(q, corners)
+            else:  # only the points whose triangle changed are projected again
+                moved = np.flatnonzero(found != previous[at])
+                corners[moved] = self.vertices[self.triangles[found[moved]]]
+                w[moved], dd[moved] = _project(q[moved], corners[moved])
+            face[at], bary[at], d2[at] = found, w, dd
+            closest[at] = np.einsum("mi,mij->mj", w, corners)
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
 
     def distances(self, points) -> np.ndarray:
@@ -273,14 +315,18 @@ class ClosestPoints:
         return np.sqrt(d2)
 
     def _exact(self, p):
-        """libigl's ``(squared distances [M] >= 0, triangles [M], closest points [M, 3])``."""
+        """libigl's ``(squared distances [M] >= 0, triangles [M], closest points [M, 3])``, the
+        points queried in :func:`spatial_order`."""
         if self._aabb is None:
             import igl
 
             self._aabb = igl.AABB()
             self._aabb.init(self.vertices, self.triangles)
-        d2, face, closest = self._aabb.squared_distance(self.vertices, self.triangles, p)
-        return np.maximum(np.asarray(d2, dtype=np.float64), 0.0), np.asarray(face, dtype=np.int64), closest
+        order = spatial_order(p)  # each point's result is its own (the order: 0.5x the time)
+        d2, face, closest = self._aabb.squared_distance(self.vertices, self.triangles, p[order])
+        out = np.empty(len(p)), np.empty(len(p), dtype=np.int64), np.empty((len(p), 3))
+        out[0][order], out[1][order], out[2][order] = np.maximum(d2, 0.0), face, closest
+        return out
 
     def _bvh_faces(self, p, within=None) -> np.ndarray:
         """``[M]`` the triangle fcpw's float32 tree finds closest to each of ``p [M, 3]``,
