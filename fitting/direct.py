@@ -105,11 +105,12 @@ PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _SPAN_TABLE_MAX = 64
 
 
-def _slot_lookup(pattern: sp.csr_matrix, keys: np.ndarray):
+def _slot_lookup(pattern: sp.csr_matrix, keys: np.ndarray, *, checked: bool = False):
     """``f(i, j) -> [R]`` the storage positions of the entries ``(i, j)`` of the sorted csr
     ``pattern`` whose ``row * N + column`` are ``keys``: a table over each row's span of
     columns (one gather; 0.2x a binary search's time at scale) where it is small, else
-    ``searchsorted``."""
+    ``searchsorted``. ``checked``: ``(i, j)`` may lie outside the pattern, where the position is
+    that of another entry or out of range (``-1`` or ``len(keys)``): the caller compares keys."""
     n = pattern.shape[1]
     filled = np.diff(pattern.indptr) > 0
     lo = np.zeros(pattern.shape[0], dtype=np.int64)
@@ -124,6 +125,8 @@ def _slot_lookup(pattern: sp.csr_matrix, keys: np.ndarray):
     table = np.full(offset[-1], -1, dtype=np.int64 if len(keys) >= 2**31 else np.int32)
     table[offset[rows_of] - lo[rows_of] + pattern.indices] = np.arange(len(keys))
     start = offset[:-1] - lo
+    if checked:
+        return lambda i, j: table[np.clip(start[i] + j, 0, len(table) - 1)]
     return lambda i, j: table[start[i] + j]
 
 
@@ -189,6 +192,7 @@ class LevelSystem:
         union.sort_indices()
         self.n = n
         self.keys = _keys(union)  # [U] sorted: row * N + column
+        self.slot_of = _slot_lookup(union, self.keys, checked=True)
         self.of_refined = np.searchsorted(self.keys, _keys(pattern))  # FixedGrams' entries -> U
         self.lap = np.zeros(len(self.keys))
         self.lap[np.searchsorted(self.keys, _keys(lap))] = lap.data
@@ -228,9 +232,9 @@ class LevelSystem:
         product has an entry outside the pattern."""
         blocks = np.zeros((len(self.keys), 6))
         for j, total in enumerate(totals):
-            keys = _keys(total)
-            at = np.searchsorted(self.keys, keys)
-            if np.any(at >= len(self.keys)) or np.any(self.keys[np.minimum(at, len(self.keys) - 1)] != keys):
+            rows = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(total.indptr))
+            at = np.minimum(self.slot_of(rows, total.indices), len(self.keys) - 1)
+            if not np.array_equal(self.keys[at], rows * self.n + total.indices):
                 return None
             blocks[at, 2 * j] = total.data.real
             blocks[at, 2 * j + 1] = total.data.imag
