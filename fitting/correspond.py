@@ -98,6 +98,22 @@ def spatial_order(p: np.ndarray) -> np.ndarray:
     return np.argsort(code)
 
 
+def _put_rows(out: np.ndarray, at: np.ndarray, rows: np.ndarray) -> None:
+    """``out[at] = rows`` for ``out [M, C]``, a column at a time (0.3x the time for 65k random
+    rows of 3)."""
+    for c in range(out.shape[1]):
+        out[:, c][at] = rows[:, c]
+
+
+def _centred32(p: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """``[M, 3]`` float32 in Fortran order (fcpw's layout): ``p [M, 3] - centre [3]`` in float64,
+    rounded; a column at a time (0.2x the time of ``np.asfortranarray(p - centre, np.float32)``)."""
+    out = np.empty(p.shape, dtype=np.float32, order="F")
+    for axis in range(p.shape[1]):
+        out[:, axis] = p[:, axis] - centre[axis]
+    return out
+
+
 def _bounds(p: np.ndarray):
     """``(lo [3], hi [3])`` the bounding box of ``p [M, 3]`` (M >= 1), a column at a time: numpy
     reduces the outer axis of ``[M, 3]`` 15x slower (25 ms for 320k points)."""
@@ -275,13 +291,13 @@ class ClosestPoints:
             return fp
         if search == "exact":
             d2, face, closest = self._exact(p)
-            corners = self.vertices[self.triangles[face]]
+            corners = self._corners_of(face)
             bary, flat = _barycentric(np.asarray(closest), corners)
             if flat.any():  # degenerate triangles: their nearest edge point
                 bary[flat], d2[flat] = _project(p[flat], corners[flat])
         else:
             face, bary, d2 = self._nearest_candidates(p)
-            corners = self._corners[face]
+            corners = np.take(self._corners, face, axis=0)
         closest = np.einsum("mi,mij->mj", bary, corners)
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
 
@@ -300,30 +316,36 @@ class ClosestPoints:
         closest, d2, face, bary = np.empty((m, 3)), np.empty(m), np.empty(m, dtype=np.int64), np.empty((m, 3))
         for s in range(0, m, _BVH_BLOCK):
             at = order[s:s + _BVH_BLOCK]  # a block of neighbours, written back to their rows
-            q = p[at]
+            q = np.take(p, at, axis=0)
             bound = None if within is None else within[at]
             if previous is not None:  # the projections onto the earlier triangles bound the search
-                corners = self.vertices[self.triangles[previous[at]]]
+                corners = self._corners_of(previous[at])
                 w, dd = _project(q, corners)
                 bound = np.sqrt(dd)
             found = self._bvh_faces(q, bound)
             if previous is None:
-                corners = self.vertices[self.triangles[found]]
+                corners = self._corners_of(found)
                 w, dd = _project(q, corners)
             else:  # only the points whose triangle changed are projected again
                 moved = np.flatnonzero(found != previous[at])
-                corners[moved] = self.vertices[self.triangles[found[moved]]]
+                corners[moved] = self._corners_of(found[moved])
                 w[moved], dd[moved] = _project(q[moved], corners[moved])
-            face[at], bary[at], d2[at] = found, w, dd
-            closest[at] = np.einsum("mi,mij->mj", w, corners)
+            face[at], d2[at] = found, dd
+            _put_rows(bary, at, w)
+            _put_rows(closest, at, np.einsum("mi,mij->mj", w, corners))
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary), order
+
+    def _corners_of(self, faces: np.ndarray) -> np.ndarray:
+        """``[R, 3, 3]`` the corners of the triangles ``faces [R]`` (``np.take``: 0.1-0.2x the time
+        of ``vertices[triangles[faces]]`` for 65k random triangles, the same values)."""
+        return np.take(self.vertices, np.take(self.triangles, faces, axis=0), axis=0)
 
     def distances(self, points) -> np.ndarray:
         """``[M]`` the distances of the exact :meth:`query` of ``points [M, 3]``, without the
         footpoints (what the report measures)."""
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         d2, face, _ = self._exact(p)
-        corners = self.vertices[self.triangles[face]]
+        corners = self._corners_of(face)
         flat = _gram(corners)[-1]
         if flat.any():  # degenerate triangles: their nearest edge point, as in query
             d2[flat] = _project(p[flat], corners[flat])[1]
@@ -338,9 +360,10 @@ class ClosestPoints:
             self._aabb = igl.AABB()
             self._aabb.init(self.vertices, self.triangles)
         order = spatial_order(p)  # each point's result is its own (the order: 0.5x the time)
-        d2, face, closest = self._aabb.squared_distance(self.vertices, self.triangles, p[order])
+        d2, face, closest = self._aabb.squared_distance(self.vertices, self.triangles, np.take(p, order, axis=0))
         out = np.empty(len(p)), np.empty(len(p), dtype=np.int64), np.empty((len(p), 3))
-        out[0][order], out[1][order], out[2][order] = np.maximum(d2, 0.0), face, closest
+        out[0][order], out[1][order] = np.maximum(d2, 0.0), face
+        _put_rows(out[2], order, np.asarray(closest))
         return out
 
     def _bvh_faces(self, p, within=None) -> np.ndarray:
@@ -352,13 +375,13 @@ class ClosestPoints:
             lo, hi = _bounds(self.vertices)
             scene = fcpw.scene_3D()
             scene.set_object_count(1)
-            scene.set_object_vertices(np.asfortranarray(self.vertices - 0.5 * (lo + hi), dtype=np.float32), 0)
+            scene.set_object_vertices(_centred32(self.vertices, 0.5 * (lo + hi)), 0)
             scene.set_object_triangles(np.asfortranarray(self.triangles, dtype=np.int32), 0)
             kind = fcpw.aggregate_type.bvh_surface_area if self.tree == "sah" else fcpw.aggregate_type.bvh_longest_axis_center
             scene.build(kind, True)
             self._bvh = (scene, 0.5 * (lo + hi), float(np.linalg.norm(hi - lo)))
         scene, centre, diagonal = self._bvh
-        query = np.asfortranarray(p - centre, dtype=np.float32)
+        query = _centred32(p, centre)
         if within is None:
             face = _fcpw_faces(scene, query, np.full(len(p), np.inf, dtype=np.float32))
         else:
