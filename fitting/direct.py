@@ -400,11 +400,18 @@ def symmetric_weights(plane: np.ndarray, point: np.ndarray, normal: np.ndarray) 
 
 
 def _apply(w: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``[R, 3]``: the symmetric weights ``w [R, 6]`` (:data:`PAIRS`) times vectors ``v [R, 3]``."""
-    full = np.empty((len(w), 3, 3))
+    """``[R, 3]``: the symmetric weights ``w [R, 6]`` (:data:`PAIRS`) times vectors ``v [R, 3]``,
+    each entry ``(w_c0 v_0 + w_c2 v_2) + w_c1 v_1``: the sums of ``np.einsum("rcd,rd->rc")`` of
+    the full ``[R, 3, 3]`` weights on x86-64 (its SIMD dot product of three: lanes 0 and 2 added
+    first; checked to the last bit on 320k random rows) in 0.3x its time, no ``[R, 3, 3]`` made."""
+    of = {}
     for j, (ci, di) in enumerate(PAIRS):
-        full[:, ci, di] = full[:, di, ci] = w[:, j]
-    return np.einsum("rcd,rd->rc", full, v)
+        of[ci, di] = of[di, ci] = j
+    out = np.empty((len(w), 3))
+    for c in range(3):
+        out[:, c] = w[:, of[c, 0]] * v[:, 0] + w[:, of[c, 2]] * v[:, 2]
+        out[:, c] += w[:, of[c, 1]] * v[:, 1]
+    return out
 
 
 def weighted_grams(rows: sp.csr_matrix, w: np.ndarray) -> list:

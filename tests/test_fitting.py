@@ -157,6 +157,40 @@ def test_closest_points_bvh_previous_triangles_change_nothing():
         index.query(p, search="bvh", previous=guess[:-1])
 
 
+def test_closest_points_bvh_order_and_warm_start_change_nothing():
+    """A ``"bvh"`` query's points are searched in :func:`correspond.spatial_order` (a permutation)
+    and, given no bounds, warm-started by the index's last query of as many points: the
+    footpoints of a fresh index to the last bit, also for points in another order."""
+    rng = np.random.default_rng(6)
+    m = trimesh.creation.icosphere(subdivisions=3)
+    v = np.asarray(m.vertices) * (1 + 0.2 * rng.random((len(m.vertices), 1)))
+    t = np.asarray(m.faces)
+    p = rng.normal(size=(3000, 3)) * 0.9
+    order = correspond.spatial_order(p)
+    np.testing.assert_array_equal(np.sort(order), np.arange(len(p)))
+    assert len(correspond.spatial_order(np.zeros((0, 3)))) == 0
+    index = correspond.ClosestPoints(v, t)
+    first = index.query(p * 1.02, search="bvh")
+    for q in (p, p[::-1]):  # warm-started by the last query (other points, the same count)
+        warm, fresh = index.query(q, search="bvh"), correspond.ClosestPoints(v, t).query(q, search="bvh")
+        for name in ("points", "distance", "face", "bary"):
+            np.testing.assert_array_equal(getattr(warm, name), getattr(fresh, name), err_msg=name)
+    assert np.any(first.face != fresh.face)
+    exact = correspond.ClosestPoints(v, t).query(p)
+    np.testing.assert_array_equal(index.distances(p), exact.distance)
+
+
+def test_apply_is_the_dense_product():
+    """:func:`direct._apply` (the symmetric weights times vectors, column by column) gives
+    ``np.einsum`` of the full 3 x 3 weights to the last bit (the same sums in the same order)."""
+    rng = np.random.default_rng(7)
+    w, v = rng.normal(size=(5000, 6)), rng.normal(size=(5000, 3))
+    full = np.empty((len(w), 3, 3))
+    for j, (ci, di) in enumerate(direct.PAIRS):
+        full[:, ci, di] = full[:, di, ci] = w[:, j]
+    np.testing.assert_array_equal(direct._apply(w, v), np.einsum("rcd,rd->rc", full, v))
+
+
 def test_closest_points_bad_search_and_non_finite_points():
     m = trimesh.creation.icosphere(subdivisions=1)
     index = correspond.ClosestPoints(m.vertices, m.faces)
