@@ -65,6 +65,60 @@ _CHUNK = 16384
 _BVH_BLOCK = 1 << 16
 #: A hit's triangle (``map`` of it: 0.9x a generator's time, 8.0 against 8.8 ms for 64k hits).
 _PRIMITIVE = operator.attrgetter("primitive_index")
+#: Bits a coordinate of :func:`spatial_order`'s grid (1024 cells an axis: a 30-bit Morton code).
+_ORDER_BITS = 10
+
+
+def spatial_order(p: np.ndarray) -> np.ndarray:
+    """``[M]`` an order of the points ``p [M, 3]`` along a Morton (Z-order) curve of a
+    ``2^10``-cell grid over their bounding box: neighbours in it are near in space, so a tree
+    query of the points in this order finds its nodes in cache (fcpw: 0.5x the time of the
+    fit's 20,000 scan points, drawn in random order, on spot's 128k refined triangles). Made a
+    column at a time (numpy's broadcasts over ``[M, 3]`` are several times slower) in int32:
+    about 30 ms for 320k points, most of it the sort."""
+    if len(p) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo, hi = _bounds(p)
+    size = float((hi - lo).max())
+    cells = (1 << _ORDER_BITS) - 1
+    scale = cells / size if size > 0 else 0.0
+    code = np.zeros(len(p), dtype=np.int32)
+    for axis in range(3):
+        v = ((p[:, axis] - lo[axis]) * scale).astype(np.int32)  # 25x faster than to int64
+        np.clip(v, 0, cells, out=v)
+        v |= v << 16  # spread the 10 bits three apart: bit b to bit 3b
+        v &= 0x030000FF
+        v |= v << 8
+        v &= 0x0300F00F
+        v |= v << 4
+        v &= 0x030C30C3
+        v |= v << 2
+        v &= 0x09249249
+        code |= v << axis
+    return np.argsort(code)
+
+
+def _put_rows(out: np.ndarray, at: np.ndarray, rows: np.ndarray) -> None:
+    """``out[at] = rows`` for ``out [M, C]``, a column at a time (0.3x the time for 65k random
+    rows of 3)."""
+    for c in range(out.shape[1]):
+        out[:, c][at] = rows[:, c]
+
+
+def _centred32(p: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """``[M, 3]`` float32 in Fortran order (fcpw's layout): ``p [M, 3] - centre [3]`` in float64,
+    rounded; a column at a time (0.2x the time of ``np.asfortranarray(p - centre, np.float32)``)."""
+    out = np.empty(p.shape, dtype=np.float32, order="F")
+    for axis in range(p.shape[1]):
+        out[:, axis] = p[:, axis] - centre[axis]
+    return out
+
+
+def _bounds(p: np.ndarray):
+    """``(lo [3], hi [3])`` the bounding box of ``p [M, 3]`` (M >= 1), a column at a time: numpy
+    reduces the outer axis of ``[M, 3]`` 15x slower (25 ms for 320k points)."""
+    columns = [p[:, axis] for axis in range(p.shape[1])]
+    return np.array([c.min() for c in columns]), np.array([c.max() for c in columns])
 
 
 @dataclass(frozen=True)
@@ -207,6 +261,7 @@ class ClosestPoints:
         self.tree = tree
         self._aabb = None
         self._bvh = None
+        self._last = None  # ([M] triangles, [M] spatial order) of the last "bvh" query
         self._tiers = None
 
     def query(self, points, *, search: str = "exact", within=None, previous=None) -> Footpoints:
@@ -218,69 +273,98 @@ class ClosestPoints:
         triangle that near is searched again without), the others ignore it. ``previous [M]``:
         triangles found before (``"bvh"`` only, instead of ``within``): the distances to them
         bound the search, and their projections are kept where it finds the same triangle (the
-        same footpoints as without, one projection fewer)."""
+        same footpoints as without, one projection fewer). A ``"bvh"`` query given neither takes
+        the triangles of this index's last ``"bvh"`` query as ``previous`` where that had as many
+        points (the fit's queries of the moving refined vertices against the scan: 0.6-0.7x the
+        time at scale), and its points' :func:`spatial_order`; the result is the same."""
         if search not in SEARCHES:
             raise OptionError(f"search must be one of {SEARCHES}, got {search!r}")
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if search == "bvh":
             if not np.isfinite(p).all():
                 raise FitError(f"closest points asked for {int((~np.isfinite(p)).any(axis=1).sum())} non-finite points")
-            return self._bvh_query(p, within, previous)
+            last = self._last if self._last is not None and len(self._last[0]) == len(p) else (None, None)
+            if within is None and previous is None:
+                previous = last[0]
+            fp, order = self._bvh_query(p, within, previous, last[1])
+            self._last = (fp.face.copy(), order)
+            return fp
         if search == "exact":
             d2, face, closest = self._exact(p)
-            corners = self.vertices[self.triangles[face]]
+            corners = self._corners_of(face)
             bary, flat = _barycentric(np.asarray(closest), corners)
             if flat.any():  # degenerate triangles: their nearest edge point
                 bary[flat], d2[flat] = _project(p[flat], corners[flat])
         else:
             face, bary, d2 = self._nearest_candidates(p)
-            corners = self._corners[face]
+            corners = np.take(self._corners, face, axis=0)
         closest = np.einsum("mi,mij->mj", bary, corners)
         return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
 
-    def _bvh_query(self, p, within, previous=None) -> Footpoints:
-        """The ``"bvh"`` search of ``p [M, 3]`` (finite), in blocks of :data:`_BVH_BLOCK` points;
-        ``previous [M]``: earlier triangles, projected onto first (:meth:`query`)."""
+    def _bvh_query(self, p, within, previous=None, order=None):
+        """``(Footpoints, order)``: the ``"bvh"`` search of ``p [M, 3]`` (finite) in blocks of
+        :data:`_BVH_BLOCK` points taken in ``order [M]`` (a permutation; :func:`spatial_order`
+        of ``p`` if ``None``); ``previous [M]``: earlier triangles, projected onto first
+        (:meth:`query`). Every point's result is its own: the order changes the time, not the result."""
         m = len(p)
         within = None if within is None else np.asarray(within, dtype=np.float64)
         if previous is not None:
             previous = np.asarray(previous, dtype=np.int64)
             if previous.shape != (m,):
                 raise ValueError(f"previous must hold one triangle per point, got {previous.shape} for {m} points")
+        order = spatial_order(p) if order is None else order
         closest, d2, face, bary = np.empty((m, 3)), np.empty(m), np.empty(m, dtype=np.int64), np.empty((m, 3))
         for s in range(0, m, _BVH_BLOCK):
-            e = min(s + _BVH_BLOCK, m)
-            bound = None if within is None else within[s:e]
+            at = order[s:s + _BVH_BLOCK]  # a block of neighbours, written back to their rows
+            q = np.take(p, at, axis=0)
+            bound = None if within is None else within[at]
             if previous is not None:  # the projections onto the earlier triangles bound the search
-                bary[s:e], d2[s:e] = _project(p[s:e], self.vertices[self.triangles[previous[s:e]]])
-                bound = np.sqrt(d2[s:e])
-            face[s:e] = self._bvh_faces(p[s:e], bound)
-            corners = self.vertices[self.triangles[face[s:e]]]
-            moved = slice(None) if previous is None else np.flatnonzero(face[s:e] != previous[s:e])
-            bary[s:e][moved], d2[s:e][moved] = _project(p[s:e][moved], corners[moved])
-            closest[s:e] = np.einsum("mi,mij->mj", bary[s:e], corners)
-        return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary)
+                corners = self._corners_of(previous[at])
+                w, dd = _project(q, corners)
+                bound = np.sqrt(dd)
+            found = self._bvh_faces(q, bound)
+            if previous is None:
+                corners = self._corners_of(found)
+                w, dd = _project(q, corners)
+            else:  # only the points whose triangle changed are projected again
+                moved = np.flatnonzero(found != previous[at])
+                corners[moved] = self._corners_of(found[moved])
+                w[moved], dd[moved] = _project(q[moved], corners[moved])
+            face[at], d2[at] = found, dd
+            _put_rows(bary, at, w)
+            _put_rows(closest, at, np.einsum("mi,mij->mj", w, corners))
+        return Footpoints(points=closest, distance=np.sqrt(d2), face=face, bary=bary), order
+
+    def _corners_of(self, faces: np.ndarray) -> np.ndarray:
+        """``[R, 3, 3]`` the corners of the triangles ``faces [R]`` (``np.take``: 0.1-0.2x the time
+        of ``vertices[triangles[faces]]`` for 65k random triangles, the same values)."""
+        return np.take(self.vertices, np.take(self.triangles, faces, axis=0), axis=0)
 
     def distances(self, points) -> np.ndarray:
         """``[M]`` the distances of the exact :meth:`query` of ``points [M, 3]``, without the
         footpoints (what the report measures)."""
         p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         d2, face, _ = self._exact(p)
-        corners = self.vertices[self.triangles[face]]
+        corners = self._corners_of(face)
         flat = _gram(corners)[-1]
         if flat.any():  # degenerate triangles: their nearest edge point, as in query
             d2[flat] = _project(p[flat], corners[flat])[1]
         return np.sqrt(d2)
 
     def _exact(self, p):
-        """libigl's ``(squared distances [M] >= 0, triangles [M], closest points [M, 3])``."""
+        """libigl's ``(squared distances [M] >= 0, triangles [M], closest points [M, 3])``, the
+        points queried in :func:`spatial_order`."""
         if self._aabb is None:
             import igl
 
             self._aabb = igl.AABB()
             self._aabb.init(self.vertices, self.triangles)
-        d2, face, closest = self._aabb.squared_distance(self.vertices, self.triangles, p)
-        return np.maximum(np.asarray(d2, dtype=np.float64), 0.0), np.asarray(face, dtype=np.int64), closest
+        order = spatial_order(p)  # each point's result is its own (the order: 0.5x the time)
+        d2, face, closest = self._aabb.squared_distance(self.vertices, self.triangles, np.take(p, order, axis=0))
+        out = np.empty(len(p)), np.empty(len(p), dtype=np.int64), np.empty((len(p), 3))
+        out[0][order], out[1][order] = np.maximum(d2, 0.0), face
+        _put_rows(out[2], order, np.asarray(closest))
+        return out
 
     def _bvh_faces(self, p, within=None) -> np.ndarray:
         """``[M]`` the triangle fcpw's float32 tree finds closest to each of ``p [M, 3]``,
@@ -288,16 +372,16 @@ class ClosestPoints:
         import fcpw
 
         if self._bvh is None:
-            lo, hi = self.vertices.min(axis=0), self.vertices.max(axis=0)
+            lo, hi = _bounds(self.vertices)
             scene = fcpw.scene_3D()
             scene.set_object_count(1)
-            scene.set_object_vertices(np.asfortranarray(self.vertices - 0.5 * (lo + hi), dtype=np.float32), 0)
+            scene.set_object_vertices(_centred32(self.vertices, 0.5 * (lo + hi)), 0)
             scene.set_object_triangles(np.asfortranarray(self.triangles, dtype=np.int32), 0)
             kind = fcpw.aggregate_type.bvh_surface_area if self.tree == "sah" else fcpw.aggregate_type.bvh_longest_axis_center
             scene.build(kind, True)
             self._bvh = (scene, 0.5 * (lo + hi), float(np.linalg.norm(hi - lo)))
         scene, centre, diagonal = self._bvh
-        query = np.asfortranarray(p - centre, dtype=np.float32)
+        query = _centred32(p, centre)
         if within is None:
             face = _fcpw_faces(scene, query, np.full(len(p), np.inf, dtype=np.float32))
         else:

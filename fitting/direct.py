@@ -105,11 +105,12 @@ PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _SPAN_TABLE_MAX = 64
 
 
-def _slot_lookup(pattern: sp.csr_matrix, keys: np.ndarray):
+def _slot_lookup(pattern: sp.csr_matrix, keys: np.ndarray, *, checked: bool = False):
     """``f(i, j) -> [R]`` the storage positions of the entries ``(i, j)`` of the sorted csr
     ``pattern`` whose ``row * N + column`` are ``keys``: a table over each row's span of
     columns (one gather; 0.2x a binary search's time at scale) where it is small, else
-    ``searchsorted``."""
+    ``searchsorted``. ``checked``: ``(i, j)`` may lie outside the pattern, where the position is
+    that of another entry or out of range (``-1`` or ``len(keys)``): the caller compares keys."""
     n = pattern.shape[1]
     filled = np.diff(pattern.indptr) > 0
     lo = np.zeros(pattern.shape[0], dtype=np.int64)
@@ -124,6 +125,8 @@ def _slot_lookup(pattern: sp.csr_matrix, keys: np.ndarray):
     table = np.full(offset[-1], -1, dtype=np.int64 if len(keys) >= 2**31 else np.int32)
     table[offset[rows_of] - lo[rows_of] + pattern.indices] = np.arange(len(keys))
     start = offset[:-1] - lo
+    if checked:
+        return lambda i, j: table[np.clip(start[i] + j, 0, len(table) - 1)]
     return lambda i, j: table[start[i] + j]
 
 
@@ -189,6 +192,7 @@ class LevelSystem:
         union.sort_indices()
         self.n = n
         self.keys = _keys(union)  # [U] sorted: row * N + column
+        self.slot_of = _slot_lookup(union, self.keys, checked=True)
         self.of_refined = np.searchsorted(self.keys, _keys(pattern))  # FixedGrams' entries -> U
         self.lap = np.zeros(len(self.keys))
         self.lap[np.searchsorted(self.keys, _keys(lap))] = lap.data
@@ -228,13 +232,14 @@ class LevelSystem:
         product has an entry outside the pattern."""
         blocks = np.zeros((len(self.keys), 6))
         for j, total in enumerate(totals):
-            keys = _keys(total)
-            at = np.searchsorted(self.keys, keys)
-            if np.any(at >= len(self.keys)) or np.any(self.keys[np.minimum(at, len(self.keys) - 1)] != keys):
+            rows = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(total.indptr))
+            at = np.minimum(self.slot_of(rows, total.indices), len(self.keys) - 1)
+            if not np.array_equal(self.keys[at], rows * self.n + total.indices):
                 return None
             blocks[at, 2 * j] = total.data.real
             blocks[at, 2 * j + 1] = total.data.imag
-        blocks[self.of_refined] += refined
+        for j in range(6):  # a column at a time: 0.7x the time of blocks[of_refined] += refined
+            blocks[:, j][self.of_refined] += refined[:, j]
         out = blocks.ravel()[self.source]
         out[self.lap_at] += fair * self.lap[self.lap_of]
         ridge = 1e-12 * max(float(out[self.diagonal].mean()), 1e-300)
@@ -395,11 +400,18 @@ def symmetric_weights(plane: np.ndarray, point: np.ndarray, normal: np.ndarray) 
 
 
 def _apply(w: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``[R, 3]``: the symmetric weights ``w [R, 6]`` (:data:`PAIRS`) times vectors ``v [R, 3]``."""
-    full = np.empty((len(w), 3, 3))
+    """``[R, 3]``: the symmetric weights ``w [R, 6]`` (:data:`PAIRS`) times vectors ``v [R, 3]``,
+    each entry ``(w_c0 v_0 + w_c2 v_2) + w_c1 v_1``: the sums of ``np.einsum("rcd,rd->rc")`` of
+    the full ``[R, 3, 3]`` weights on x86-64 (its SIMD dot product of three: lanes 0 and 2 added
+    first; checked to the last bit on 320k random rows) in 0.3x its time, no ``[R, 3, 3]`` made."""
+    of = {}
     for j, (ci, di) in enumerate(PAIRS):
-        full[:, ci, di] = full[:, di, ci] = w[:, j]
-    return np.einsum("rcd,rd->rc", full, v)
+        of[ci, di] = of[di, ci] = j
+    out = np.empty((len(w), 3))
+    for c in range(3):
+        out[:, c] = w[:, of[c, 0]] * v[:, 0] + w[:, of[c, 2]] * v[:, 2]
+        out[:, c] += w[:, of[c, 1]] * v[:, 1]
+    return out
 
 
 def weighted_grams(rows: sp.csr_matrix, w: np.ndarray) -> list:
@@ -471,7 +483,7 @@ class FixedGrams:
 
     def values(self, u: np.ndarray) -> np.ndarray:
         """``[nnz, 6]`` the entries of the six ``S^T diag(u[:, j]) S`` on :attr:`pattern`."""
-        return (self.products @ u)[self.upper_of]
+        return np.take(self.products @ u, self.upper_of, axis=0)  # 0.3x the time of [upper_of]
 
     def __call__(self, u: np.ndarray) -> list:
         """The six ``[N, N]`` csr matrices ``S^T diag(u[:, j]) S``."""
