@@ -181,14 +181,15 @@ def test_closest_points_bvh_order_and_warm_start_change_nothing():
 
 
 def test_apply_is_the_dense_product():
-    """:func:`direct._apply` (the symmetric weights times vectors, column by column) gives
-    ``np.einsum`` of the full 3 x 3 weights to the last bit (the same sums in the same order)."""
+    """:func:`direct._apply` (the symmetric weights times vectors, column by column) is the
+    product of the full 3 x 3 weights (on x86-64 to the last bit, einsum's order of the sums; to
+    rounding elsewhere)."""
     rng = np.random.default_rng(7)
     w, v = rng.normal(size=(5000, 6)), rng.normal(size=(5000, 3))
     full = np.empty((len(w), 3, 3))
     for j, (ci, di) in enumerate(direct.PAIRS):
         full[:, ci, di] = full[:, di, ci] = w[:, j]
-    np.testing.assert_array_equal(direct._apply(w, v), np.einsum("rcd,rd->rc", full, v))
+    np.testing.assert_allclose(direct._apply(w, v), np.einsum("rcd,rd->rc", full, v), rtol=0, atol=1e-14)
 
 
 def test_closest_points_bad_search_and_non_finite_points():
