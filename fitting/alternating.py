@@ -131,17 +131,17 @@ def correspondences(problem: Problem, x: np.ndarray, search: str, candidates: in
         en = np.linalg.norm(e, axis=1)
         flat = en <= 1e-12
         near_normal = np.where(
-            flat[:, None], problem.scan_normals[onto_scan.face], e / np.where(flat, 1.0, en)[:, None]
+            flat[:, None], np.take(problem.scan_normals, onto_scan.face, axis=0), e / np.where(flat, 1.0, en)[:, None]
         )
     else:
         _, j = problem.tree.query(refined, workers=-1)
-        near = problem.points[j]
-        near_normal = problem.normals[j]
+        near = np.take(problem.points, j, axis=0)  # np.take: numpy 2.4's row indexing is 5-10x slower
+        near_normal = np.take(problem.normals, j, axis=0)
     plane = np.einsum("ij,ij->i", near_normal, refined - near)
     return dict(
         refined=refined,
         face=fp.face,
-        tri=faces[fp.face],
+        tri=np.take(faces, fp.face, axis=0),
         bary=fp.bary,
         normal=normal,
         dist=dist,

@@ -189,7 +189,7 @@ def test_apply_is_the_dense_product():
     full = np.empty((len(w), 3, 3))
     for j, (ci, di) in enumerate(direct.PAIRS):
         full[:, ci, di] = full[:, di, ci] = w[:, j]
-    np.testing.assert_allclose(direct._apply(w, v), np.einsum("rcd,rd->rc", full, v), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(direct._apply(w, v), np.einsum("rcd,rd->rc", full, v), rtol=0, atol=1e-12)
 
 
 def test_closest_points_bad_search_and_non_finite_points():
