@@ -30,44 +30,60 @@ def view(elevation_deg: float = 10.0) -> np.ndarray:
 def to_pixels(p: np.ndarray, frame: np.ndarray, half: float, size: int) -> np.ndarray:
     """``[..., 3]`` points (centred) as ``(column, row, depth)`` on a ``size`` x ``size`` image
     showing ``[-half, half]`` on both screen axes."""
-    q = p @ frame.T
+    return np.moveaxis(frame_to_pixels(np.moveaxis(p @ frame.T, -1, 0), half, size), 0, -1)
+
+
+def frame_to_pixels(q: np.ndarray, half: float, size: int) -> np.ndarray:
+    """:func:`to_pixels` of points given in the frame, as rows ``q [3, ...]`` (right, up, eye):
+    rows ``column, row, depth``."""
     scale = 0.5 * size / half
-    return np.stack([(q[..., 0] + half) * scale, (half - q[..., 1]) * scale, q[..., 2] * scale], axis=-1)
+    return np.stack([(q[0] + half) * scale, (half - q[1]) * scale, q[2] * scale])
 
 
 def triangles(tri: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """Rasterise triangles ``[F, 3, 3]`` in pixel coordinates on a ``size`` x ``size`` image.
     Returns ``(face [size, size] int64, the nearest triangle of each pixel or -1; depth
     [size, size], -inf where empty)``."""
+    tri = np.asarray(tri, dtype=np.float64)
+    return mesh(np.ascontiguousarray(tri.reshape(-1, 3).T), np.arange(3 * len(tri)).reshape(-1, 3).T, size)
+
+
+def mesh(xyd: np.ndarray, tri: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`triangles` of the triangles ``tri [3, F]`` (rows: corners) of the vertices
+    ``xyd [3, V]`` (rows: column, row, depth in pixel coordinates): each vertex is given once."""
     face = np.full(size * size, -1, dtype=np.int64)
     depth = np.full(size * size, -np.inf)
-    lo = np.clip(np.floor(tri[:, :, :2].min(axis=1) - 0.5).astype(np.int64) + 1, 0, size)
-    hi = np.clip(np.floor(tri[:, :, :2].max(axis=1) - 0.5).astype(np.int64) + 1, 0, size)
+    x, y = (np.stack([np.take(xyd[k], tri[i]) for i in range(3)]) for k in range(2))  # [3, F] each
+    lo = np.stack([np.clip(np.floor(np.minimum(np.minimum(c[0], c[1]), c[2]) - 0.5).astype(np.int64) + 1, 0, size) for c in (x, y)])
+    hi = np.stack([np.clip(np.floor(np.maximum(np.maximum(c[0], c[1]), c[2]) - 0.5).astype(np.int64) + 1, 0, size) for c in (x, y)])
     extent = np.maximum(hi - lo, 0)
-    area = extent[:, 0] * extent[:, 1]
+    area = extent[0] * extent[1]
     keep = np.nonzero(area > 0)[0]
     bounds = np.searchsorted(np.cumsum(area[keep]), np.arange(1, area.sum() // CHUNK_SAMPLES + 2) * CHUNK_SAMPLES)
     for part in np.split(keep, bounds[:-1]):
         if len(part):
-            _fill(tri[part], part, lo[part], extent[part], area[part], size, face, depth)
+            corners = np.stack([np.take(xyd.astype(np.float32), tri[i, part], axis=1) for i in range(3)])  # [3 corners, 3, P]
+            _fill(corners, part, lo[:, part], extent[:, part], area[part], size, face, depth)
     return face.reshape(size, size), depth.reshape(size, size)
 
 
-def _fill(tri, index, lo, extent, area, size, face, depth):
-    tri = tri.astype(np.float32)
-    owner = np.repeat(np.arange(len(tri)), area)
+def _fill(corners, index, lo, extent, area, size, face, depth):
+    """Depth-test the pixel centres of the bounding boxes ``lo [2, P]``, ``extent [2, P]`` of the
+    triangles ``corners [3, 3, P]`` (float32: corner, coordinate, triangle) numbered ``index``."""
+    owner = np.repeat(np.arange(len(index)), area)
     local = np.arange(len(owner)) - np.repeat(np.cumsum(area) - area, area)
-    x = (lo[owner, 0] + local % extent[owner, 0]).astype(np.float32) + 0.5  # pixel centres
-    y = (lo[owner, 1] + local // extent[owner, 0]).astype(np.float32) + 0.5
-    a, b, c = tri[owner, 0], tri[owner, 1], tri[owner, 2]
-    edge = lambda p, q: (q[:, 0] - p[:, 0]) * (y - p[:, 1]) - (q[:, 1] - p[:, 1]) * (x - p[:, 0])  # noqa: E731
+    width = extent[0][owner]
+    x = (lo[0][owner] + local % width).astype(np.float32) + 0.5  # pixel centres
+    y = (lo[1][owner] + local // width).astype(np.float32) + 0.5
+    a, b, c = ([np.take(corners[i, k], owner) for k in range(3)] for i in range(3))
+    edge = lambda p, q: (q[0] - p[0]) * (y - p[1]) - (q[1] - p[1]) * (x - p[0])  # noqa: E731
     w0, w1, w2 = edge(b, c), edge(c, a), edge(a, b)
     total = w0 + w1 + w2
     s = np.sign(total)  # either winding: all three edge functions of the sign of their sum
-    inside = (np.minimum(np.minimum(s * w0, s * w1), s * w2) >= 0) & (total != 0)
+    inside = np.nonzero((np.minimum(np.minimum(s * w0, s * w1), s * w2) >= 0) & (total != 0))[0]
     owner, x, y = owner[inside], x[inside], y[inside]
     w0, w1, w2, total = w0[inside], w1[inside], w2[inside], total[inside]
-    z = ((w0 * a[inside, 2] + w1 * b[inside, 2] + w2 * c[inside, 2]) / total).astype(np.float64)
+    z = ((w0 * a[2][inside] + w1 * b[2][inside] + w2 * c[2][inside]) / total).astype(np.float64)
     pixel = y.astype(np.int64) * size + x.astype(np.int64)
     np.maximum.at(depth, pixel, z)
     won = z == depth[pixel]  # the nearest sample of its pixel so far (ties: any of them)

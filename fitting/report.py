@@ -99,26 +99,28 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     centre = pts.mean(axis=0)
     _, vecs = np.linalg.eigh(np.cov((pts - centre).T))
     axes = np.stack([vecs[:, 1], vecs[:, 0], vecs[:, 2]], axis=1)  # x: middle, y: depth, z: up
-    sv = (np.asarray(surface_vertices, dtype=np.float64) - centre) @ axes
+    # the surface as rows of coordinates [3, V] and of corners [3, F]: contiguous gathers and
+    # reductions, and products by 3 x 3 matrices without BLAS (whose threads wake slowly on a busy machine)
+    sv = _times(np.asarray(surface_vertices, dtype=np.float64).T - centre[:, None], axes)
     cv = (np.asarray(cage_vertices, dtype=np.float64) - centre) @ axes
-    sf, cf = triangulate(surface_faces), np.asarray(cage_faces)
+    corners, cf = np.ascontiguousarray(triangulate(surface_faces).T), np.asarray(cage_faces)
     frame = render.view(10.0)
-    half = 1.02 * float(max(np.abs(sv @ frame[:2].T).max(), np.abs(cv @ frame[:2].T).max()))
+    sq = _times(sv, frame.T)  # the surface in the frame
+    half = 1.02 * float(max(np.abs(sq[:2]).max(), np.abs(cv @ frame[:2].T).max()))
     to_px = lambda p: render.to_pixels(p, frame, half, PANEL)  # noqa: E731
-    tris = sv[sf]
-    n = _normals(tris)
-    front = _facing_the_viewer(tris, n)  # back faces cannot be seen: half the work
-    sf, tris, n = sf[front], tris[front], n[front]
-    face, depth = render.triangles(to_px(tris), PANEL)
+    n = _normals(sv, corners)
+    front = _facing_the_viewer(sv, corners, n)  # back faces cannot be seen: half the work
+    corners, n = np.ascontiguousarray(corners[:, front]), np.ascontiguousarray(n[:, front])
+    face, depth = render.mesh(render.frame_to_pixels(sq, half, PANEL), corners, PANEL)  # each vertex mapped once
     seen = np.unique(face[face >= 0])
-    cen = np.asarray(surface_vertices, dtype=np.float64)[sf[seen]].mean(axis=1)
+    cen = np.asarray(surface_vertices, dtype=np.float64)[corners[:, seen].T].mean(axis=1)
     if target.mesh is not None:
-        index = scan_index or ClosestPoints(*target.mesh)
-        seen_err = index.distances(cen) / diag
+        # fcpw's float32 tree (a tenth of libigl's build): a colour, not a reported error
+        seen_err = (scan_index or ClosestPoints(*target.mesh)).query(cen, search="bvh").distance / diag
     else:
         seen_err = cloud_distance(target, cen) / diag
     vmax = float(max(np.quantile(err, 0.995) if len(err) else 0, np.quantile(seen_err, 0.995) if len(seen_err) else 0, 1e-12))
-    face_err = np.zeros(len(sf))
+    face_err = np.zeros(corners.shape[1])
     face_err[seen] = seen_err
     shade = _shade(n)
     hit = face >= 0
@@ -141,7 +143,7 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     panels = [
         (scan_img, f"scan ({len(target.points)} points): distance to the surface"),
         (cage_img, f"cage ({len(cv)} vertices) over its surface"),
-        (err_img, f"surface ({len(sv)} vertices): distance to the scan"),
+        (err_img, f"surface ({sv.shape[1]} vertices): distance to the scan"),
     ]
     with atomic_output(path) as fh:
         _compose(panels, vmax, title).save(fh, format="PNG", optimize=False, compress_level=4)
@@ -179,24 +181,36 @@ def _compose(panels, vmax: float, title: str):
 _EYE = np.array([0.0, -np.cos(np.radians(10.0)), np.sin(np.radians(10.0))])
 
 
-def _normals(tris: np.ndarray) -> np.ndarray:
-    """``[F, 3]`` the (area-weighted) normals of triangles ``[F, 3, 3]``."""
-    return np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+def _times(rows: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``[3, N]`` the rows of ``rows.T @ m`` for ``rows [3, N]`` and ``m [3, 3]``."""
+    return np.stack([rows[0] * m[0, j] + rows[1] * m[1, j] + rows[2] * m[2, j] for j in range(3)])
 
 
-def _facing_the_viewer(tris: np.ndarray, n: np.ndarray | None = None) -> np.ndarray:
-    """Mask of the triangles ``[F, 3, 3]`` (view coordinates; ``n``: their :func:`_normals`) that
-    can be seen: back faces are culled, the outside told by the sign of the enclosed volume. A
-    surface that encloses almost nothing (an open sheet) is kept whole."""
-    n = _normals(tris) if n is None else n
-    volume = np.einsum("ij,ij->", tris[:, 0], n) / 6.0
-    corners = tris.reshape(-1, 3).T.copy()  # [3, 3F]: numpy reduces contiguous rows fast, narrow columns slowly
+def _normals(v: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """``[3, F]`` the (area-weighted) normals of the triangles ``tri [3, F]`` (rows: corners) of
+    the vertices ``v [3, V]`` (rows: coordinates)."""
+    a, b, c = ([np.take(v[k], tri[i]) for k in range(3)] for i in range(3))
+    e1, e2 = [q - p for p, q in zip(a, b)], [q - p for p, q in zip(a, c)]
+    return np.stack([e1[(k + 1) % 3] * e2[(k + 2) % 3] - e1[(k + 2) % 3] * e2[(k + 1) % 3] for k in range(3)])
+
+
+def _facing_the_viewer(v: np.ndarray, tri: np.ndarray, n: np.ndarray | None = None) -> np.ndarray:
+    """``[F]`` mask of the triangles ``tri [3, F]`` of the vertices ``v [3, V]`` (view coordinates,
+    as :func:`_normals`; ``n``: their normals) that can be seen: back faces are culled, the
+    outside told by the sign of the enclosed volume. A surface that encloses almost nothing (an
+    open sheet) is kept whole."""
+    n = _normals(v, tri) if n is None else n
+    volume = sum(float(np.einsum("i,i->", np.take(v[k], tri[0]), n[k])) for k in range(3)) / 6.0  # not BLAS: its
+    # threads wake slowly on a busy machine
+    used = np.zeros(v.shape[1], dtype=bool)
+    used[tri.ravel()] = True
+    corners = np.compress(used, v, axis=1)
     extent = corners.max(axis=1) - corners.min(axis=1)
     if abs(volume) < 1e-3 * np.prod(extent):
-        return np.ones(len(tris), dtype=bool)
-    facing = np.sign(volume) * (n @ _EYE)
+        return np.ones(tri.shape[1], dtype=bool)
+    facing = np.sign(volume) * (_EYE[0] * n[0] + _EYE[1] * n[1] + _EYE[2] * n[2])
     # a margin keeps the faces at the silhouette
-    return facing > -0.2 * np.linalg.norm(n, axis=1)
+    return facing > -0.2 * np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
 
 
 def _viridis(t: np.ndarray) -> np.ndarray:
@@ -220,9 +234,8 @@ def _edges(faces) -> np.ndarray:
 
 
 def _shade(n: np.ndarray) -> np.ndarray:
-    """Lambert shading in ``[0, 1]`` of triangles with :func:`_normals` ``n [F, 3]`` (light from the
-    viewer, above)."""
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    """Lambert shading in ``[0, 1]`` of triangles with :func:`_normals` ``n [3, F]`` (light from
+    the viewer, above)."""
     light = np.array([0.3, -1.0, 0.6])
     light /= np.linalg.norm(light)
-    return 0.25 + 0.75 * np.abs(n @ light)
+    return 0.25 + 0.75 * np.abs(light[0] * n[0] + light[1] * n[1] + light[2] * n[2]) / np.maximum(np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]), 1e-300)

@@ -728,16 +728,16 @@ def test_report_picture_culls_back_faces_whatever_the_orientation():
     from fitting.report import _EYE, _facing_the_viewer
 
     sphere = trimesh.creation.icosphere(3)
-    tris = sphere.vertices[sphere.faces]
-    front = _facing_the_viewer(tris)
-    centroid_towards_eye = tris.mean(axis=1) @ _EYE
+    v, f = np.ascontiguousarray(sphere.vertices.T), np.ascontiguousarray(sphere.faces.T)  # rows [3, V], [3, F]
+    front = _facing_the_viewer(v, f)
+    centroid_towards_eye = sphere.vertices[sphere.faces].mean(axis=1) @ _EYE
     assert 0.5 < front.mean() < 0.75  # the near half, with a margin at the silhouette
     assert np.all(centroid_towards_eye[front] > -0.35)
     assert np.all(front[centroid_towards_eye > 0.2])
-    inside_out = tris[:, ::-1]  # reversed winding: the outside is still told by the volume
-    assert np.array_equal(_facing_the_viewer(inside_out), front)
-    sheet = np.array([[[0, 0, 0], [1, 0, 0], [0, 0, 1]], [[1, 0, 0], [1, 0, 1], [0, 0, 1.0]]])
-    assert _facing_the_viewer(sheet).all()  # encloses nothing: kept whole
+    inside_out = np.ascontiguousarray(f[::-1])  # reversed winding: the outside is still told by the volume
+    assert np.array_equal(_facing_the_viewer(v, inside_out), front)
+    sheet = np.array([[0, 0, 0], [1, 0, 0], [0, 0, 1], [1, 0, 1.0]]).T
+    assert _facing_the_viewer(sheet, np.array([[0, 1, 2], [1, 3, 2]]).T).all()  # encloses nothing: kept whole
 
 
 def test_auto_robust_loss_for_clouds_with_outliers():
