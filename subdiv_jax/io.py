@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import EmptyMeshError, MeshFileError, NonFiniteError
 from .mesh import check_vertices
-from .numtext import integer_rows
+from .numtext import float_rows, integer_rows
 
 #: Extensions :func:`load_mesh` reads.
 LOAD_FORMATS = ("obj", "ply", "off", "stl", "glb")
@@ -233,10 +233,11 @@ def _read_obj(path: Path):
 
 def _write_obj(fh, vertices: np.ndarray, faces: np.ndarray) -> None:
     # Enough digits to read back the same float32 / float64 values.
-    digits = 17 if vertices.dtype == np.float64 else 9
     fh.write(b"# written by subdiv_jax\n")
-    # one %-format of the whole array: the bytes of np.savetxt, a few times faster
-    fh.write(((f"v %.{digits}g %.{digits}g %.{digits}g\n" * len(vertices)) % tuple(vertices.ravel().tolist())).encode())
+    if vertices.dtype == np.float64:
+        fh.write(float_rows(b"v", vertices))  # the bytes of "v %.17g %.17g %.17g\n" % row, in numpy
+    else:  # one %-format of the whole array: the bytes of np.savetxt, a few times faster
+        fh.write((("v %.9g %.9g %.9g\n" * len(vertices)) % tuple(vertices.ravel().tolist())).encode())
     faces = faces.astype(np.int64)
     if np.all(faces >= 0):
         fh.write(integer_rows(b"f", faces + 1))  # the bytes of "f %d %d %d\n" % row, in numpy

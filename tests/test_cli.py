@@ -345,6 +345,23 @@ def test_garbage_binary_mesh_file_is_named_not_a_missing_module(tmp_path, capsys
     assert not (tmp_path / "o.obj").exists()
 
 
+def test_obj_vertex_rows_are_pythons_17g():
+    from subdiv_jax.numtext import float_rows
+
+    rng = np.random.default_rng(0)
+    near_powers = 10.0 ** rng.integers(-5, 17, (3000, 3)) * (1 + rng.integers(-3, 4, (3000, 3)) * 2.2e-16)
+    ties = (rng.integers(1, 2**52, (3000, 3)) * 2.0 + 1) / 2.0 ** rng.integers(1, 8, (3000, 3))  # x 10^k ends in .5
+    edges = [[0.0, -0.0, 1e-4], [np.nextafter(1e-4, 0), 1e16, np.nextafter(1e16, 0)], [np.nan, np.inf, -np.inf],
+             [5e-324, -1.7e308, 0.5], [9.999999999999999e15, 99999999999999.99, -0.1]]
+    for a in (rng.normal(size=(5000, 3)) * 0.05, rng.normal(size=(3000, 3)) * 10.0 ** rng.integers(-320, 300, (3000, 3)),
+              near_powers, ties, np.round(rng.normal(size=(3000, 3)), 3), np.array(edges), rng.normal(size=(50, 7)),
+              np.zeros((0, 3))):
+        k, before = a.shape[1], a.copy()
+        assert float_rows(b"v", a) == ((("v" + " %.17g" * k + "\n") * len(a)) % tuple(a.ravel().tolist())).encode()
+        assert float_rows(b"v", np.asfortranarray(a)) == float_rows(b"v", a)
+        np.testing.assert_array_equal(a, before)  # the input is left alone
+
+
 def test_obj_face_rows_are_pythons_d():
     from subdiv_jax.numtext import integer_rows
 
