@@ -2,11 +2,12 @@
 
 Orthographic view: :func:`view` gives the frame (rows ``right``, ``up``, ``towards the eye``) and
 :func:`to_pixels` maps points to ``(column, row, depth)`` with larger depth nearer the eye.
-:func:`triangles` finds the nearest triangle of every pixel with a depth test per pixel centre
-(every pixel of each triangle's bounding box is tested against its three edge functions, all
-triangles at once, in chunks of bounded memory), so one pass serves every colouring of the same
-surface; :func:`points` and :func:`segments` draw on top of an image, hidden where they lie
-behind that surface by more than a margin.
+:func:`mesh` (vertices and triangles' corners as rows, each vertex given once) or :func:`triangles`
+(each triangle's three corners) finds the nearest triangle of every pixel with a depth test per
+pixel centre (every pixel of each triangle's bounding box is tested against its three edge
+functions, all triangles at once, in chunks of bounded memory), so one pass serves every
+colouring of the same surface; :func:`points` and :func:`segments` draw on top of an image,
+hidden where they lie behind that surface by more than a margin.
 """
 
 from __future__ import annotations
@@ -60,9 +61,10 @@ def mesh(xyd: np.ndarray, tri: np.ndarray, size: int) -> tuple[np.ndarray, np.nd
     area = extent[0] * extent[1]
     keep = np.nonzero(area > 0)[0]
     bounds = np.searchsorted(np.cumsum(area[keep]), np.arange(1, area.sum() // CHUNK_SAMPLES + 2) * CHUNK_SAMPLES)
+    single = xyd.astype(np.float32)  # the edge functions' precision
     for part in np.split(keep, bounds[:-1]):
         if len(part):
-            corners = np.stack([np.take(xyd.astype(np.float32), tri[i, part], axis=1) for i in range(3)])  # [3 corners, 3, P]
+            corners = np.stack([np.take(single, tri[i, part], axis=1) for i in range(3)])  # [3 corners, 3, P]
             _fill(corners, part, lo[:, part], extent[:, part], area[part], size, face, depth)
     return face.reshape(size, size), depth.reshape(size, size)
 

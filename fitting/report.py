@@ -80,8 +80,9 @@ PANEL = 560
 def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, surface_faces,
              per_point: dict, *, title: str = "", scan_index: ClosestPoints | None = None) -> None:
     """Write the report picture atomically: the scan coloured by its distance to the surface,
-    the cage over the surface, and the surface coloured by its distance to the scan (each face by
-    the distance of its centroid to the scan mesh, or to the nearest scan point for a cloud).
+    the cage over the surface, and the surface coloured by its distance to the scan (each seen face
+    by the distance of its centroid to the scan mesh, by fcpw's search, or to the nearest scan
+    point for a cloud).
 
     The view looks along the scan's axis of least extent, with its longest axis upright
     (orthographic, raised by 10 degrees). The surface is rasterised once with a z-buffer
@@ -112,10 +113,11 @@ def save_png(path, target: Target, cage_vertices, cage_faces, surface_vertices, 
     front = _facing_the_viewer(sv, corners, n)  # back faces cannot be seen: half the work
     corners, n = np.ascontiguousarray(corners[:, front]), np.ascontiguousarray(n[:, front])
     face, depth = render.mesh(render.frame_to_pixels(sq, half, PANEL), corners, PANEL)  # each vertex mapped once
-    seen = np.unique(face[face >= 0])
+    seen = np.flatnonzero(np.bincount(face[face >= 0], minlength=corners.shape[1]))  # np.unique's, by counting
     cen = np.asarray(surface_vertices, dtype=np.float64)[corners[:, seen].T].mean(axis=1)
     if target.mesh is not None:
-        # fcpw's float32 tree (a tenth of libigl's build): a colour, not a reported error
+        # fcpw's float32 tree (0.7x libigl's build and query on the bunny's 115k seen faces): a
+        # colour, not a reported error; it may pick another triangle within float32 rounding
         seen_err = (scan_index or ClosestPoints(*target.mesh)).query(cen, search="bvh").distance / diag
     else:
         seen_err = cloud_distance(target, cen) / diag
@@ -229,8 +231,9 @@ def _edges(faces) -> np.ndarray:
     j = np.arange(f.shape[1])[None, :]
     nxt = np.where(j == size - 1, f[:, :1], nxt)  # the last real corner closes on the first
     valid = (f >= 0) & (j < size)
-    e = np.sort(np.stack([f[valid], nxt[valid]], axis=1), axis=1)
-    return np.unique(e, axis=0)
+    a, b, m = f[valid], nxt[valid], int(f.max()) + 1
+    key = np.unique(np.minimum(a, b) * m + np.maximum(a, b))  # one integer an edge: np.unique(axis=0)'s order
+    return np.stack([key // m, key % m], axis=1)
 
 
 def _shade(n: np.ndarray) -> np.ndarray:
