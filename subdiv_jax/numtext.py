@@ -65,6 +65,8 @@ def _table() -> np.ndarray:
 
 #: ``%.17g`` by numpy for ``|x|`` in ``[_LOW, _HIGH)`` (fixed notation, exact powers of ten).
 _LOW, _HIGH = 1e-4, 1e16
+#: Rows of :func:`float_rows` formatted at a time (its temporaries are about 60 bytes a number).
+_BLOCK = 16384
 #: Bytes of a number's cell: a space and at most 24 characters.
 _CELL = 25
 _SPLIT = 134217729.0  # 2^27 + 1: Veltkamp's splitting of a double into two halves of 26 bits
@@ -75,24 +77,39 @@ def float_rows(prefix: bytes, a) -> bytes:
     a = np.asarray(a, dtype=np.float64)
     if a.ndim != 2:
         raise ValueError(f"float_rows takes an [R, k] array, got shape {a.shape}")
+    if len(a) > _BLOCK:  # blocks whose temporaries stay in the cache
+        return b"".join(float_rows(prefix, a[i : i + _BLOCK]) for i in range(0, len(a), _BLOCK))
     r, k = a.shape
-    x = a.T.flatten()  # a copy, column by column: each character position of the text is a contiguous row
+    x = a.reshape(-1).copy()  # the numbers row by row
     ax = np.abs(x)
     other = np.flatnonzero(~(((ax >= _LOW) & (ax < _HIGH)) | (x == 0)))  # NaN too
     x[other] = 0.0
-    cells, keep = _numbers(x)  # [_CELL, k R]: a space and the number
+    cells, keep = _numbers(x)  # [_CELL, R k]: a space and the number, by character position
     if other.size:  # by Python: at most 24 characters ("-1.2345678901234567e-308")
-        python = np.array(["%.17g" % v for v in a.T.ravel()[other].tolist()], dtype="S24").view(np.uint8).reshape(-1, 24)
+        python = np.array(["%.17g" % v for v in a.reshape(-1)[other].tolist()], dtype="S24").view(np.uint8).reshape(-1, 24)
         cells[1:, other] = python.T
         keep[1:, other] = python.T != 0
     w = len(prefix)
-    text = np.empty((w + _CELL * k + 1, r), dtype=np.uint8)  # [characters, rows]
-    mask = np.ones(text.shape, dtype=bool)
-    text[:w] = np.frombuffer(prefix, dtype=np.uint8)[:, None]
-    text[-1] = ord("\n")
-    text[w:-1].reshape(k, _CELL, r)[:] = cells.reshape(_CELL, k, r).transpose(1, 0, 2)
-    mask[w:-1].reshape(k, _CELL, r)[:] = keep.reshape(_CELL, k, r).transpose(1, 0, 2)
-    return np.compress(mask.T.ravel(), text.T.ravel()).tobytes()
+    text = np.empty((r, w + 32 * k + 1), dtype=np.uint8)
+    mask = np.zeros(text.shape, dtype=bool)
+    text[:, :w], mask[:, :w] = np.frombuffer(prefix, dtype=np.uint8), True
+    text[:, -1], mask[:, -1] = ord("\n"), True
+    text[:, w:-1] = _by_number(cells).reshape(r, 32 * k)
+    mask[:, w:-1] = _by_number(keep.view(np.uint8)).reshape(r, 32 * k).view(bool)
+    return np.compress(mask.ravel(), text.ravel()).tobytes()
+
+
+def _by_number(t: np.ndarray) -> np.ndarray:
+    """``[N, 32]`` uint8: the transpose of ``t [B, N]`` (``B <= 32``), zero-padded. Eight bytes
+    are packed into a little-endian word by position first: a transpose of bytes is slow, of
+    words eight times fewer elements."""
+    words = np.zeros((len(t[0]), 4), dtype="<u8")
+    for q in range(4):
+        word = np.zeros(len(t[0]), dtype="<u8")
+        for i in range(8 * q, min(8 * q + 8, len(t))):
+            word |= t[i].astype("<u8") << np.uint64(8 * (i - 8 * q))
+        words[:, q] = word
+    return words.view(np.uint8)
 
 
 def _numbers(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -345,7 +345,8 @@ def test_garbage_binary_mesh_file_is_named_not_a_missing_module(tmp_path, capsys
     assert not (tmp_path / "o.obj").exists()
 
 
-def test_obj_vertex_rows_are_pythons_17g():
+def test_obj_vertex_rows_are_pythons_17g(monkeypatch):
+    from subdiv_jax import numtext
     from subdiv_jax.numtext import float_rows
 
     rng = np.random.default_rng(0)
@@ -360,6 +361,10 @@ def test_obj_vertex_rows_are_pythons_17g():
         assert float_rows(b"v", a) == ((("v" + " %.17g" * k + "\n") * len(a)) % tuple(a.ravel().tolist())).encode()
         assert float_rows(b"v", np.asfortranarray(a)) == float_rows(b"v", a)
         np.testing.assert_array_equal(a, before)  # the input is left alone
+    a = rng.normal(size=(100, 3))
+    whole = float_rows(b"v", a)
+    monkeypatch.setattr(numtext, "_BLOCK", 7)  # blocks of rows: the same bytes
+    assert float_rows(b"v", a) == whole
 
 
 def test_obj_face_rows_are_pythons_d():
