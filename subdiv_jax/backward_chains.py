@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .table_packing import OVERFLOW_COST, Packed, bucket_length, choose_width, layout, pack, tail_length
+from .table_packing import OVERFLOW_COST, Packed, aligned, bucket_length, choose_width, layout, pack, tail_length
 
 # A map whose rows come in runs of at least this many with the same columns (on average) gets
 # the grouped backward of :func:`grouped_transpose` or a runs table.
@@ -121,9 +121,9 @@ def runs_transpose(csr: sp.csr_matrix, dtype, first: np.ndarray | None = None) -
     slot = np.arange(len(column)) - np.repeat(np.cumsum(per_row) - per_row, per_row)
     fits = slot < width
     flat = (column * width + slot)[fits]
-    index = np.full(n_cols * width, n_rows, dtype=np.int32)
+    index = aligned((n_cols * width,), np.int32, fill=n_rows)
     index[flat] = start[fits]
-    weight = np.zeros((n_cols * width, run), dtype=dtype)
+    weight = aligned((n_cols * width, run), dtype)
     weight[flat] = weights[fits]
     over = ~fits
     tail_row = np.concatenate([np.repeat(column[over], run), csr.indices[rest_at]])
@@ -155,7 +155,9 @@ def split_table(packed: Packed, shape: tuple[int, int], parts: int) -> list:
     width = index.shape[1] // parts
     d = Packed(index.reshape(-1, width), weight.reshape(-1, width), tail_row * parts + parts - 1, tail_col, tail_weight)
     none = np.zeros(0, np.int64)
-    e = Packed(np.arange(n_rows * parts, dtype=np.int32).reshape(n_rows, parts), np.ones((n_rows, parts), weight.dtype),
+    e_index = aligned((n_rows, parts), np.int32)
+    e_index.reshape(-1)[:] = np.arange(n_rows * parts, dtype=np.int32)
+    e = Packed(e_index, aligned((n_rows, parts), weight.dtype, fill=1),
                none, none, np.zeros(0, weight.dtype))
     return [(d, (n_rows * parts, n_cols)), (e, (n_rows, n_rows * parts))]
 

@@ -56,8 +56,8 @@ def pack(csr: sp.csr_matrix, shape: tuple[int, int] | None = None, dtype=np.floa
     n_rows, n_cols = csr.shape
     counts = np.diff(csr.indptr)
     width, tail = layout(csr) if shape is None else shape
-    index = np.full((n_rows, width), n_cols, dtype=np.int32)
-    weight = np.zeros((n_rows, width), dtype=dtype)
+    index = aligned((n_rows, width), np.int32, fill=n_cols)
+    weight = aligned((n_rows, width), dtype)
     # Entries past ``width`` in their row go to the overflow list (a ragged range per long row).
     long_rows = np.nonzero(counts > width)[0]
     lens = counts[long_rows] - width
@@ -86,6 +86,22 @@ def pack(csr: sp.csr_matrix, shape: tuple[int, int] | None = None, dtype=np.floa
     tail_col = np.concatenate([csr.indices[over], np.full(pad, n_cols, np.int64)])
     tail_weight = np.concatenate([csr.data[over], np.zeros(pad)])
     return Packed(index, weight, tail_row, tail_col, tail_weight)
+
+
+#: Byte alignment of the tables' arrays: XLA CPU takes an array aligned to this without a copy
+#: (``jax.device_put`` then shares its buffer; a table's arrays are not written after packing).
+ALIGNMENT = 64
+
+
+def aligned(shape: tuple[int, ...], dtype, fill=0) -> np.ndarray:
+    """A new array of ``shape`` filled with ``fill``, its data aligned to :data:`ALIGNMENT` bytes."""
+    dtype = np.dtype(dtype)
+    n = int(np.prod(shape)) * dtype.itemsize
+    buffer = np.empty(n + ALIGNMENT, dtype=np.uint8)
+    start = -buffer.ctypes.data % ALIGNMENT
+    out = buffer[start : start + n].view(dtype).reshape(shape)
+    out.fill(fill)
+    return out
 
 
 def bucket_length(n: int) -> int:

@@ -13,7 +13,7 @@ or faces in Python. Conventions:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -30,27 +30,54 @@ class Topology:
 
     Attributes:
         faces: the polygons.
-        he_src, he_dst: ``[H]`` end vertices of every half-edge.
-        he_face: ``[H]`` face of every half-edge.
-        he_next, he_prev: ``[H]`` next / previous half-edge in the same face.
+        he_src: ``[H]`` start vertex of every half-edge.
         he_edge: ``[H]`` undirected edge of every half-edge.
-        he_twin: ``[H]`` the opposite half-edge across the edge, ``-1`` on a boundary.
         edges: ``[E, 2]`` vertex pairs, ``u < w``, sorted.
         edge_he: ``[E, 2]`` the (one or two) half-edges of each edge, ``-1`` where missing.
         edge_n_faces: ``[E]`` 1 on a boundary, 2 inside.
+        links: ``(he_next, he_prev, he_face)`` when known at construction (else derived on use).
+
+    Derived on first use (a refined level's stencils need none of them): ``he_dst [H]`` the end
+    vertex of every half-edge, ``he_face [H]`` its face, ``he_next``, ``he_prev [H]`` the next /
+    previous half-edge in the same face, ``he_twin [H]`` the opposite half-edge across the edge
+    (``-1`` on a boundary).
     """
 
     faces: Faces
     he_src: np.ndarray
-    he_dst: np.ndarray
-    he_face: np.ndarray
-    he_next: np.ndarray
-    he_prev: np.ndarray
     he_edge: np.ndarray
-    he_twin: np.ndarray
     edges: np.ndarray
     edge_he: np.ndarray
     edge_n_faces: np.ndarray
+    links: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+
+    @cached_property
+    def _links(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return corner_links(self.faces) if self.links is None else self.links
+
+    @property
+    def he_next(self) -> np.ndarray:
+        return self._links[0]
+
+    @property
+    def he_prev(self) -> np.ndarray:
+        return self._links[1]
+
+    @property
+    def he_face(self) -> np.ndarray:
+        return self._links[2]
+
+    @cached_property
+    def he_dst(self) -> np.ndarray:
+        return self.he_src[self.he_next]
+
+    @cached_property
+    def he_twin(self) -> np.ndarray:
+        a, b = _interior_pairs(self.edge_he, self.edge_n_faces == 2)
+        twin = np.full(len(self.he_src), -1, dtype=np.int64)
+        twin[a] = b
+        twin[b] = a
+        return twin
 
     @property
     def n_vertices(self) -> int:
@@ -222,6 +249,30 @@ def _list_rank(pred: np.ndarray) -> np.ndarray:
     return rank
 
 
+def corner_links(faces: Faces) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(next [H], prev [H], face [H])``: the next and previous half-edge (corner) in the same
+    face, and the face, of every half-edge of ``faces``."""
+    k = faces.uniform_arity()
+    if k is not None:
+        corner = np.arange(len(faces.corners), dtype=np.int64).reshape(-1, k)
+        step = np.ones(k, dtype=np.int64)
+        step[-1] = 1 - k  # the last corner's next is the first
+        nxt = (corner + step).reshape(-1)
+        prv = (corner - np.roll(step, 1)).reshape(-1)
+        return nxt, prv, np.repeat(np.arange(faces.n_faces, dtype=np.int64), k)
+    sizes = faces.sizes
+    start = np.repeat(faces.offsets[:-1], sizes)
+    local = np.arange(len(faces.corners)) - start
+    nxt = start + (local + 1) % np.repeat(sizes, sizes)
+    prv = start + (local - 1) % np.repeat(sizes, sizes)
+    return nxt, prv, faces.face_of_corner
+
+
+def _interior_pairs(edge_he: np.ndarray, two: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two half-edges ``(a, b)`` of every interior edge (``two [E]``)."""
+    return (edge_he[:, 0], edge_he[:, 1]) if two.all() else (edge_he[two, 0], edge_he[two, 1])
+
+
 def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = None) -> Topology:
     """Connectivity of a validated polygon mesh.
 
@@ -233,23 +284,10 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
         OrientationError: an edge used twice in the same direction (names the edge and faces).
     """
     src = faces.corners
-    k = faces.uniform_arity()
-    if k is not None:
-        corner = np.arange(len(src), dtype=np.int64).reshape(-1, k)
-        step = np.ones(k, dtype=np.int64)
-        step[-1] = 1 - k  # the last corner's next is the first
-        nxt = (corner + step).reshape(-1)
-        prv = (corner - np.roll(step, 1)).reshape(-1)
-        face = np.repeat(np.arange(faces.n_faces, dtype=np.int64), k)
-    else:
-        sizes = faces.sizes
-        start = np.repeat(faces.offsets[:-1], sizes)
-        local = np.arange(len(src)) - start
-        nxt = start + (local + 1) % np.repeat(sizes, sizes)
-        prv = start + (local - 1) % np.repeat(sizes, sizes)
-        face = faces.face_of_corner
-    dst = src[nxt]
+    links = None  # the corner links: needed here only to find the edges (and to name faces in errors)
     if edges is None:
+        links = corner_links(faces)
+        dst = src[links[0]]
         lo = np.minimum(src, dst)
         hi = np.maximum(src, dst)
         key = lo * np.int64(faces.n_vertices) + hi
@@ -271,7 +309,7 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
     edges = edge_list
     if np.any(n_faces_e > 2):
         e = int(np.nonzero(n_faces_e > 2)[0][0])
-        fs = np.unique(face[he_edge == e]).tolist()
+        fs = np.unique((links or corner_links(faces))[2][he_edge == e]).tolist()
         raise NonManifoldEdgeError(
             f"edge ({int(edges[e, 0])}, {int(edges[e, 1])}) is shared by {int(n_faces_e[e])} faces "
             f"{fs}; an edge may have at most two ({int((n_faces_e > 2).sum())} such edges)"
@@ -284,29 +322,23 @@ def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = N
         edge_he = np.full((n_edges, 2), -1, dtype=np.int64)
         edge_he[:, 0] = order[starts]
         edge_he[two, 1] = order[starts[two] + 1]
-    a, b = (edge_he[:, 0], edge_he[:, 1]) if two.all() else (edge_he[two, 0], edge_he[two, 1])
+    a, b = _interior_pairs(edge_he, two)
     same = src[a] == src[b]
     if np.any(same):
         i = int(np.nonzero(same)[0][0])
         e = int(np.nonzero(two)[0][i])
+        nxt, _, face = links or corner_links(faces)
         raise OrientationError(
             f"faces {int(face[a[i]])} and {int(face[b[i]])} both traverse edge "
-            f"({int(src[a[i]])} -> {int(dst[a[i]])}) in the same direction: the orientation is "
+            f"({int(src[a[i]])} -> {int(src[nxt[a[i]]])}) in the same direction: the orientation is "
             f"inconsistent ({int(same.sum())} such edges; trimesh.repair.fix_winding can repair it)"
         )
-    twin = np.full(len(src), -1, dtype=np.int64)
-    twin[a] = b
-    twin[b] = a
     return Topology(
         faces=faces,
         he_src=src,
-        he_dst=dst,
-        he_face=face,
-        he_next=nxt,
-        he_prev=prv,
         he_edge=he_edge,
-        he_twin=twin,
         edges=edges,
         edge_he=edge_he,
         edge_n_faces=n_faces_e,
+        links=links,
     )
