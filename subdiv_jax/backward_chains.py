@@ -173,7 +173,8 @@ def backward_chain(csr: sp.csr_matrix, dtype, chained: bool = True) -> list:
         if runs is not None:
             return [(runs, csr.shape[::-1])]
         return [(pack(m, layout(m), dtype), m.shape) for m in grouped_transpose(csr, first)]
-    t = csr.T.tocsr()
+    # Rounded to the table's dtype first (as packing would): the transpose moves narrower weights.
+    t = sp.csr_matrix((csr.data.astype(dtype, copy=False), csr.indices, csr.indptr), shape=csr.shape).T.tocsr()
     width, tail = layout(t, bucket=not chained)
     if not chained or width <= _SPLIT:
         return [(pack(t, (width, tail), dtype), t.shape)]

@@ -273,17 +273,24 @@ def _interior_pairs(edge_he: np.ndarray, two: np.ndarray) -> tuple[np.ndarray, n
     return (edge_he[:, 0], edge_he[:, 1]) if two.all() else (edge_he[two, 0], edge_he[two, 1])
 
 
-def build_topology(faces: Faces, edges: tuple[np.ndarray, np.ndarray] | None = None) -> Topology:
+def build_topology(faces: Faces, edges: tuple[np.ndarray, ...] | None = None) -> Topology:
     """Connectivity of a validated polygon mesh.
 
     ``edges``, when a refinement step already knows them, is ``(he_edge [H], edges [E, 2])``: the
-    edge of every half-edge and the sorted edge list; it saves the sort that finds them.
+    edge of every half-edge and the sorted edge list; it saves the sort that finds them. A split
+    that also knows ``edge_he [E, 2]`` (increasing, ``-1`` where missing) and ``edge_n_faces [E]``
+    passes them too, ``(he_edge, edges, edge_he, edge_n_faces)``: the topology is then taken as
+    given (a split of a checked mesh has at most two faces at an edge and keeps its orientation).
 
     Raises:
         NonManifoldEdgeError: an edge with three or more faces (names the edge and its faces).
         OrientationError: an edge used twice in the same direction (names the edge and faces).
     """
     src = faces.corners
+    if edges is not None and len(edges) == 4:
+        he_edge, edge_list, edge_he, n_faces_e = edges
+        return Topology(faces=faces, he_src=src, he_edge=he_edge, edges=edge_list, edge_he=edge_he,
+                        edge_n_faces=n_faces_e)
     links = None  # the corner links: needed here only to find the edges (and to name faces in errors)
     if edges is None:
         links = corner_links(faces)

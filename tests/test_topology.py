@@ -77,7 +77,8 @@ def test_closed_cone_tips_touching_is_nonmanifold():
 
 @pytest.mark.parametrize("name", sorted(ZOO))
 def test_refinement_knows_the_child_edges(name):
-    """Loop's and Catmull-Clark's child edges, derived without a sort, equal the sorted ones."""
+    """Loop's and Catmull-Clark's child edges (Loop's with their half-edges), derived without a
+    sort, equal the sorted ones."""
     from subdiv_jax.schemes import catmull_clark, loop
 
     _, f = ZOO[name]()
@@ -88,6 +89,10 @@ def test_refinement_knows_the_child_edges(name):
         faces = scheme.child_faces(topo)
         ref = sj.build_topology(faces)
         got = sj.build_topology(faces, scheme.child_edges(topo))
-        for field in ("he_edge", "edges", "he_twin", "edge_n_faces"):
+        for field in ("he_edge", "edges", "he_twin", "edge_n_faces", "he_next", "he_prev", "he_face", "he_dst"):
             np.testing.assert_array_equal(getattr(got, field), getattr(ref, field))
         np.testing.assert_array_equal(np.sort(got.edge_he, axis=1), np.sort(ref.edge_he, axis=1))
+        # Loop's split gives its edges' half-edges too: those build_topology finds from he_edge.
+        found = sj.build_topology(faces, scheme.child_edges(topo)[:2])
+        np.testing.assert_array_equal(got.edge_he, found.edge_he)
+        np.testing.assert_array_equal(got.edge_n_faces, found.edge_n_faces)

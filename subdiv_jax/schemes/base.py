@@ -54,9 +54,10 @@ class LevelRules:
         child_vertex_sharpness: ``[n_child]`` vertex sharpness of the child level.
         child_edge_sharpness: the child's edge sharpness, given the child topology.
         terms: learnable-parameter terms (empty unless the scheme has learnable parameters).
-        child_edges: a function giving ``(he_edge, edges)`` of the child when the split knows
-            them (saves the sort in :func:`~subdiv_jax.topology.build_topology`), else ``None``;
-            called only when the child's topology is needed.
+        child_edges: a function giving ``(he_edge, edges)`` (or ``(he_edge, edges, edge_he,
+            edge_n_faces)``) of the child when the split knows them (saves the sort in
+            :func:`~subdiv_jax.topology.build_topology`), else ``None``; called only when the
+            child's topology is needed.
         matrix: the level map as a canonical CSR matrix, for a scheme that builds it directly
             (saves the COO sort); see :meth:`level_matrix` and :meth:`coo`.
     """
@@ -68,7 +69,7 @@ class LevelRules:
     child_vertex_sharpness: np.ndarray
     child_edge_sharpness: Callable[[Topology], np.ndarray]
     terms: tuple[ParameterTerm, ...] = field(default=())
-    child_edges: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None
+    child_edges: Callable[[], tuple[np.ndarray, ...]] | None = None
     matrix: sp.csr_matrix | None = None
 
     def level_matrix(self, n_parent: int) -> sp.csr_matrix:

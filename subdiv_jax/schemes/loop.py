@@ -29,6 +29,11 @@ from .base import LevelRules, ParameterTerm, Scheme
 ARITY = (3,)
 #: The 1-to-4 split's child corners, as positions in a face's ``(a, b, c, ab, bc, ca)``.
 _SPLIT = np.array([0, 3, 5, 1, 4, 3, 2, 5, 4, 3, 4, 5])
+#: Row ``i``: for parent half-edge ``h = 3 f + i``, ``4 h`` minus column 0 is its child half-edge from
+#: its source (``12 f + 3 i``), ``4 h`` plus column 1 the one to its end (``12 f + 3 ((i + 1) mod 3) + 2``).
+_SPLIT_HALVES = np.array([[0, 5], [1, 4], [2, -6]])
+#: The two child half-edges of inner edge ``j`` of a face, past ``12 f``.
+_SPLIT_INNER = np.array([[1, 11], [4, 9], [7, 10]])
 
 
 def beta_table(beta, max_valence: int) -> np.ndarray:
@@ -78,13 +83,19 @@ def child_faces(topo: Topology) -> Faces:
     return Faces(corners=kids, offsets=np.arange(0, 3 * n_f + 1, 3), n_vertices=v + topo.n_edges)
 
 
-def child_edges(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
-    """``(he_edge, edges)`` of the 1-to-4 split, derived from the parent without a sort: first the
-    halves ``(u, V + e)`` in the parent's vertex-edge order, then the three inner edges of each
-    face, sorted."""
+def child_edges(topo: Topology) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(he_edge, edges, edge_he, edge_n_faces)`` of the 1-to-4 split (as
+    :func:`~subdiv_jax.topology.build_topology` takes them), derived from the parent without a
+    sort: first the halves ``(u, V + e)`` in the parent's vertex-edge order, then the three inner
+    edges of each face, sorted.
+
+    Child half-edges: parent half-edge ``h = 3 f + i`` (``s -> d``) gives ``12 f + 3 i`` (``s`` to
+    its edge point) and ``12 f + 3 ((i + 1) mod 3) + 2`` (edge point to ``d``); inner edge ``j`` of
+    face ``f`` has ``12 f + 3 j + 1`` and ``12 f + 9 + (j + 2) mod 3``."""
     n_v = topo.n_vertices
     offsets, pair_edge, _ = topo.vertex_edges
-    halves = np.stack([np.repeat(np.arange(n_v), np.diff(offsets)), n_v + pair_edge], axis=1)
+    vertex_of = np.repeat(np.arange(n_v), np.diff(offsets))
+    halves = np.stack([vertex_of, n_v + pair_edge], axis=1)
     m = n_v + topo.he_edge.reshape(-1, 3)
     before = m[:, [2, 0, 1]]  # the inner edges (m_j, m_{j-1}) of each face
     lo, hi = np.minimum(m, before).reshape(-1), np.maximum(m, before).reshape(-1)
@@ -95,17 +106,28 @@ def child_edges(topo: Topology) -> tuple[np.ndarray, np.ndarray]:
     rank[order] = np.arange(len(order))
     b = (len(halves) + rank).reshape(-1, 3)
     ps, pd = (x.reshape(-1, 3) for x in topo.he_end_pairs)
-    he_edge = np.stack(
-        [
-            np.stack([ps[:, 0], b[:, 0], pd[:, 2]], 1),
-            np.stack([ps[:, 1], b[:, 1], pd[:, 0]], 1),
-            np.stack([ps[:, 2], b[:, 2], pd[:, 1]], 1),
-            np.stack([b[:, 1], b[:, 2], b[:, 0]], 1),
-        ],
-        axis=1,
-    ).reshape(-1)
+    # Child face 4f + j (j < 3): the half at its corner, inner edge j, the half at the corner
+    # before; 4f + 3: the inner edges 1, 2, 0. Written in place (no stacked intermediates).
+    he_edge = np.empty((len(b), 4, 3), dtype=np.result_type(ps, b))
+    he_edge[:, :3, 0], he_edge[:, :3, 1], he_edge[:, :3, 2] = ps, b, pd[:, [2, 0, 1]]
+    he_edge[:, 3] = b[:, [1, 2, 0]]
+    he_edge = he_edge.reshape(-1)
     edges = np.concatenate([halves, np.stack([lo[order], hi[order]], axis=1)])
-    return he_edge, edges
+    # The child half-edges of each half: the one leaving u along the parent half-edge leaving u, the
+    # one arriving at u along the other (none on a boundary edge); in increasing order.
+    h = topo.edge_he[pair_edge]
+    leaves = topo.he_src[h[:, 0]] == vertex_of
+    h_out, h_in = np.where(leaves, h[:, 0], h[:, 1]), np.where(leaves, h[:, 1], h[:, 0])
+    out_c, in_c = 4 * h_out - _SPLIT_HALVES[h_out % 3, 0], 4 * h_in + _SPLIT_HALVES[h_in % 3, 1]
+    half_he = np.stack([np.minimum(out_c, in_c), np.maximum(out_c, in_c)], axis=1)
+    one = h[:, 1] < 0
+    if one.any():
+        half_he[one, 0] = np.where(leaves, out_c, in_c)[one]
+        half_he[one, 1] = -1
+    inner_he = (12 * np.arange(topo.n_faces)[:, None, None] + _SPLIT_INNER).reshape(-1, 2)[order]
+    edge_he = np.concatenate([half_he, inner_he])
+    n_faces = np.concatenate([topo.edge_n_faces[pair_edge], np.full(len(order), 2, dtype=topo.edge_n_faces.dtype)])
+    return he_edge, edges, edge_he, n_faces
 
 
 def child_rings(topo: Topology, sharp: creases.Sharpness, vertex_sharpness: np.ndarray) -> ring_data.Rings:
@@ -248,7 +270,7 @@ class Loop(Scheme):
         else:
             b = beta_table(self.beta, int(valence.max()))[valence]
             center = masks.smooth * (1 - valence * b) + masks.center
-            nbr = masks.smooth[pair_v] * b[pair_v] + masks.neighbor
+            nbr = (masks.smooth * b)[pair_v] + masks.neighbor
         return LevelRules(
             faces=child_faces(topo),
             rows=None,
@@ -281,18 +303,28 @@ def _level_matrix(offsets, pair_v, other, center, nbr, edges, opp, end_w, opp_w)
     cols[at_center], w[at_center] = np.arange(n_v), center
     cols[at_pair], w[at_pair] = other, nbr
     if closed:
+        # Edge rows written sorted: the merge of the sorted pairs (u, w) and (min, max) of the
+        # opposite vertices (an opposite vertex is never an end; equal opposites have equal weights).
         e_cols, e_w = cols[n_vertex_rows:].reshape(n_e, 4), w[n_vertex_rows:].reshape(n_e, 4)
-        e_cols[:, :2], e_cols[:, 2:] = edges, opp
-        e_w[:, :2], e_w[:, 2:] = end_w[:, None], opp_w[:, None]
+        u, v = edges[:, 0], edges[:, 1]
+        o_lo, o_hi = np.minimum(opp[:, 0], opp[:, 1]), np.maximum(opp[:, 0], opp[:, 1])
+        u_first, v_last = u < o_lo, v > o_hi
+        x, y = np.where(u_first, o_lo, u), np.where(v_last, o_hi, v)  # the middle two, unordered
+        swap = x > y
+        e_cols[:, 0], e_cols[:, 3] = np.where(u_first, u, o_lo), np.where(v_last, v, o_hi)
+        e_cols[:, 1], e_cols[:, 2] = np.where(swap, y, x), np.where(swap, x, y)
+        e_w[:, 0], e_w[:, 3] = np.where(u_first, end_w, opp_w), np.where(v_last, end_w, opp_w)
+        x_w, y_w = np.where(u_first, opp_w, end_w), np.where(v_last, opp_w, end_w)
+        e_w[:, 1], e_w[:, 2] = np.where(swap, y_w, x_w), np.where(swap, x_w, y_w)
         e_ptr = np.arange(4, 4 * n_e + 1, 4)
     else:
         keep = np.concatenate([np.ones((n_e, 2), dtype=bool), opp >= 0], axis=1)
         cols[n_vertex_rows:] = np.concatenate([edges, opp], axis=1)[keep]
         w[n_vertex_rows:] = np.stack([end_w, end_w, opp_w, opp_w], axis=1)[keep]
         e_ptr = np.cumsum(keep.sum(axis=1))
-    # The vertex rows are sorted; the edge rows are sorted in place (a view of their entries).
-    sp.csr_matrix((w[n_vertex_rows:], cols[n_vertex_rows:], np.concatenate([[0], e_ptr]).astype(kind)),
-                  shape=(n_e, n_v)).sort_indices()
+        # The vertex rows are sorted; the edge rows are sorted in place (a view of their entries).
+        sp.csr_matrix((w[n_vertex_rows:], cols[n_vertex_rows:], np.concatenate([[0], e_ptr]).astype(kind)),
+                      shape=(n_e, n_v)).sort_indices()
     indptr = np.concatenate([offsets + np.arange(n_v + 1), n_vertex_rows + e_ptr]).astype(kind)
     m = sp.csr_matrix((w, cols, indptr), shape=(n_v + n_e, n_v))
     m.sum_duplicates()
