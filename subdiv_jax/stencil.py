@@ -228,7 +228,10 @@ def _table(csr: sp.csr_matrix, dtype, shape: tuple[int, int] | None = None) -> T
 
 def _device_table(packed: Packed, shape: tuple[int, int], dtype) -> Table:
     """The packed host arrays as a :class:`Table` (in the calling thread, so JAX's thread-local
-    settings such as ``jax.enable_x64`` apply)."""
+    settings such as ``jax.enable_x64`` apply). The gather table's arrays are aligned, so on a
+    CPU the device arrays share their memory: they are made read-only first."""
+    for array in (packed.index, packed.weight):
+        array.flags.writeable = False
     return Table(
         index=on_device(packed.index),
         weight_bits=frozen(packed.weight, dtype),

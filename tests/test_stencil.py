@@ -201,3 +201,19 @@ def test_chained_backward_is_as_accurate_as_the_transposed_table(scheme):
         x = Stencil.from_scipy(m, shapes=(layout(m), layout(m.T.tocsr()))).T(x)
     err = lambda y: np.sqrt(np.mean((np.asarray(y, np.float64) - want) ** 2))  # noqa: E731
     assert err(got) <= 1.25 * err(x) + 1e-12, (err(got), err(x))
+
+
+def test_packed_tables_cannot_be_written_after_they_reach_the_device():
+    """A table's host arrays are aligned so that ``jax.device_put`` on a CPU shares them: they
+    are read-only from then on, so no later write can change a plan's device tables."""
+    from subdiv_jax.stencil import _device_table
+    from subdiv_jax.table_packing import layout, pack
+
+    m = sp.random(300, 200, density=0.05, format="csr", random_state=3)
+    packed = pack(m, layout(m), np.float32)
+    table = _device_table(packed, m.shape, np.float32)
+    with pytest.raises(ValueError, match="read-only"):
+        packed.index[0, 0] = 7
+    with pytest.raises(ValueError, match="read-only"):
+        packed.weight[0, 0] = 7.0
+    np.testing.assert_array_equal(np.asarray(table.index), packed.index)
