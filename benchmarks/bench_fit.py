@@ -11,6 +11,9 @@ two tables compare like with like. Times: the baseline's 10 fit iterations; ours
 twice: *cold*, with an empty persistent compilation cache (a first run: XLA compiles), and *warm*,
 after ``jax.clear_caches()`` with that cache filled (a second run of the same sizes, as the
 ``subdiv`` command does it: tracing, no XLA compilation). Decimation is excluded for both.
+``--cage ours`` starts our fit from ``fitting.cage.decimate`` (what ``subdiv fit`` builds: a
+topology-preserving collapse) at the baseline cage's vertex count instead of the baseline's cage;
+the baseline keeps its own, and the row records both decimation times.
 ``--methods`` picks what runs against the same baseline run: ``fitting.fit``'s methods
 ``alternating`` (its default solver) and ``lifted``, and ``direct`` (the alternating method
 with ``solver="direct"``, one sparse direct solve per outer iteration) or ``gauss_newton`` (the
@@ -19,7 +22,7 @@ alternating method with the optimistix solver).
     python benchmarks/bench_fit.py                      # all meshes, cages 500 and 1000
     python benchmarks/bench_fit.py --meshes spot --cages 500 --json out.jsonl
 
-Targets (issue 5): Chamfer <= 0.67x and Hausdorff <= 0.5x the baseline's, in no more wall time.
+Targets (issue 6): Chamfer <= 0.5x and Hausdorff <= 0.5x the baseline's, in no more wall time.
 """
 
 from __future__ import annotations
@@ -83,6 +86,8 @@ def main(argv=None) -> int:
                     choices=["alternating", "lifted", "direct", "gauss_newton"],
                     help="fitting.fit methods (direct, gauss_newton: alternating with that solver) to run, "
                          "each against the same baseline run")
+    ap.add_argument("--cage", choices=["baseline", "ours"], default="baseline",
+                    help="our fit's initial cage: the baseline's (default) or fitting.cage.decimate's of the same size")
     ap.add_argument("--json", help="append one JSON record per mesh, cage size and method")
     args = ap.parse_args(argv)
 
@@ -105,6 +110,13 @@ def main(argv=None) -> int:
             base = fb.one_cage(str(path), vt, ft, points, diag, bnd, nv, args.points, 20_000, args.levels,
                                10, 1e-3, 1.0, "abs", "foot", 0, "loop")
             cv, cf, _ = fb.decimate_to_vertices(vt, ft, nv)
+            t_cage = None
+            if args.cage == "ours":
+                from fitting.cage import decimate
+
+                t0 = time.perf_counter()
+                cv, cf = decimate(vt, ft, len(cv))
+                t_cage = time.perf_counter() - t0
             for method in args.methods:
                 times = []
                 for _ in ("cold", "warm"):
@@ -117,8 +129,9 @@ def main(argv=None) -> int:
                 t_ours, t_warm = times
                 hist = ours.report["history"]
                 mine = fb.errors(points, vt, ft, ours.surface_vertices, np.asarray(ours.surface_faces), 20_000, diag, 0)
-                row = dict(mesh=path.name, cage_V=len(cv), method=method, baseline=base["loop_fitted"],
-                           decimated=base["loop_decimated"], baseline_fit_s=base["t_fit_s"], ours=mine,
+                row = dict(mesh=path.name, cage_V=len(cv), baseline_cage_V=base["cage_V"], method=method, baseline=base["loop_fitted"],
+                           decimated=base["loop_decimated"], baseline_fit_s=base["t_fit_s"], ours=mine, cage=args.cage,
+                           baseline_decimate_s=base["t_decimate_s"], ours_decimate_s=t_cage,
                            ours_fit_s=t_ours, ours_warm_s=t_warm, ours_iterations=len(hist),
                            ours_solver_steps=ours.report["solver_steps"])
                 rows.append(row)
@@ -143,10 +156,11 @@ def print_tables(rows) -> None:
         if r["method"] != rows[0]["method"]:
             continue  # one baseline row per mesh and cage size
         d, b = r["decimated"], r["baseline"]
-        print(f"| {r['mesh']} | {r['cage_V']} | {e3(d['chamfer_rms'])} / {e3(d['hausdorff'])} | "
+        print(f"| {r['mesh']} | {r['baseline_cage_V']} | {e3(d['chamfer_rms'])} / {e3(d['hausdorff'])} | "
               f"{e3(b['chamfer_rms'])} / {e3(b['hausdorff'])} | {r['baseline_fit_s']:.1f} s |")
     print("\nfitting.fit (alternating with its default solver; gauss_newton: optimistix Gauss-Newton, block-Jacobi "
-          "normal CG; direct: one sparse direct solve per outer iteration; lifted: LM on cage and footpoints):\n")
+          "normal CG; direct: one sparse direct solve per outer iteration; lifted: LM on cage and footpoints), "
+          f"from {'the baseline' if rows[0]['cage'] == 'baseline' else 'fitting.cage.decimate'}'s cages:\n")
     print("| mesh | cage V | method | fitted: Chamfer / Hausdorff | ratio to baseline: Chamfer / Hausdorff | fit time cold / warm | time ratio cold / warm | outer its / solver steps |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
@@ -155,7 +169,10 @@ def print_tables(rows) -> None:
               f"{o['chamfer_rms'] / b['chamfer_rms']:.2f}x / {o['hausdorff'] / b['hausdorff']:.2f}x | "
               f"{r['ours_fit_s']:.1f} s / {r['ours_warm_s']:.1f} s | "
               f"{r['ours_fit_s'] / t:.1f}x / {r['ours_warm_s'] / t:.1f}x | {r['ours_iterations']} / {r['ours_solver_steps']} |")
-    print("\ntargets: Chamfer <= 0.67x, Hausdorff <= 0.5x, time <= 1x")
+    if rows[0]["cage"] == "ours":
+        print("\ndecimation (s), baseline / ours: " + ", ".join(
+            f"{r['mesh']} {r['cage_V']}: {r['baseline_decimate_s']:.1f} / {r['ours_decimate_s']:.1f}" for r in rows))
+    print("\ntargets (issue 6): Chamfer <= 0.5x, Hausdorff <= 0.5x, time <= 1x")
 
 
 if __name__ == "__main__":

@@ -79,6 +79,9 @@ def initial_cage(target: Target, n_vertices: int, *, quads: bool = False) -> tup
     return quadcage.paired_cage(cv, cf, len(cv)) if quads else (cv, cf)
 
 
+#: :func:`decimate` stops collapsing once the cage is within this fraction above the vertex count asked
+#: for (at 0.03 the demosthenes scan asked for 1,007 got 1,030: a 2 % larger budget than the baseline's cage).
+VERTEX_TOLERANCE = 0.01
 #: Each retry of :func:`decimate` whose cage lost the scan's topology asks for this many times the vertices.
 TOPOLOGY_RETRY_GROWTH = 1.25
 #: Retries of :func:`decimate` before it gives up on a cage with the scan's topology.
@@ -100,7 +103,7 @@ def decimate(vertices, faces, n_vertices: int, *, rounds: int = 4) -> tuple[np.n
     and boundary loops survive. The first face target comes from the Euler characteristic
     ``chi`` of the scan (a closed triangle mesh has ``F = 2 (V - chi)``); each later round
     decimates the result further, by the vertices still over the target, until the count is
-    within 3 % or nothing more can collapse. A cage of that genus may need more vertices than
+    within :data:`VERTEX_TOLERANCE` or nothing more can collapse. A cage of that genus may need more vertices than
     asked for; it is then as small as the collapses allow. At the smallest sizes of a scan with
     handles and boundaries the collapses can still merge two of them (a genus-12 plate with two
     holes kept its genus from 87 vertices up, not at 75): where the scan is a manifold and the
@@ -151,7 +154,7 @@ def _collapse(v, f, n_vertices: int, rounds: int) -> tuple[np.ndarray, np.ndarra
             break
         meshes.meshing_decimation_quadric_edge_collapse(targetfacenum=max(int(target), 4), **_COLLAPSE)
         nv, nf = meshes.current_mesh().vertex_number(), meshes.current_mesh().face_number()
-        if nv <= 1.03 * n_vertices or nf >= faces_now:
+        if nv <= (1 + VERTEX_TOLERANCE) * n_vertices or nf >= faces_now:
             break
         faces_now, target = nf, nf - round((nv - n_vertices) * nf / nv)
     out = meshes.current_mesh()

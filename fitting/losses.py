@@ -69,8 +69,10 @@ FAIRNESS_OF = ("displacement", "shape")
 #: Default weight ``tau`` of the point-to-point part of the scan-to-surface term (against 0.01,
 #: it lowers the benchmark's Chamfer distance on five of its six cages by 1.5-6 %).
 DEFAULT_TANGENT_WEIGHT = 0.001
-#: Default weight ``sigma`` of the surface-to-scan term.
-DEFAULT_S2T_WEIGHT = 1.0
+#: Default weight ``sigma`` of the surface-to-scan term (against 1.0, it lowers or keeps the Chamfer distance
+#: on all six cages of ``benchmarks/bench_fit.py`` and on sixteen held-out fits (by up to 3 %); see
+#: ``benchmarks/README.md``, "Fit quality against issue 6").
+DEFAULT_S2T_WEIGHT = 0.5
 #: Default fairness weight ``lambda``.
 DEFAULT_FAIRNESS = 1e-4
 #: Robust standard deviations in the automatic scale of the robust loss.
