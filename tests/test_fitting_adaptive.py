@@ -89,7 +89,9 @@ def test_no_round_passes_the_cage_size_limit(limited):
 def test_rounds_that_stop_improving_stall(files):
     # 60 points of the scan: a finer cage cannot show more than they sample
     sparse = fitting.from_points(fitting.load_target(files[0], samples=60, seed=0).points)
-    result = adaptive.fit_to_tolerance(sparse, ICO_V, ICO_F, tolerance=1e-5, max_rounds=8, **FAST)
+    # s2t_weight=1.0 (the default before 0.5): with it the finer cages of this scan get worse, which
+    # the last assertion needs (at 0.5 the last of the stalled rounds is the best)
+    result = adaptive.fit_to_tolerance(sparse, ICO_V, ICO_F, tolerance=1e-5, max_rounds=8, s2t_weight=1.0, **FAST)
     a = result.report["adaptive"]
     h = [r["hausdorff"] for r in a["rounds"]]
     assert a["stop"] == "stalled" and not a["tolerance_met"] and len(h) < 8
