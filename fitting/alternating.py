@@ -58,7 +58,7 @@ class Problem:
     cage_faces: np.ndarray
     points: np.ndarray
     normals: np.ndarray
-    tree: object  # cKDTree of points
+    tree: object  # cKDTree of points (None with a scan_index: the surface is pulled onto the mesh)
     scan_index: object = None  # ClosestPoints of the scan mesh (surface-to-scan onto the mesh)
 
     def __post_init__(self):

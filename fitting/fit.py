@@ -239,6 +239,9 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
         def progress(rec):
             user_progress(dict(rec, cage=rec["cage"] * diag + centre) if "cage" in rec else rec)
     energies: list[float] = []
+    s2t_index = scan_index if options.s2t_to_mesh else None
+    # The cloud's nearest points (surface to scan without a mesh): a k-d tree only where they are used.
+    tree = norm_target.tree if s2t_index is None else None
     with float64():
         final_plan = final_matrix = None
         if options.method == "lifted":
@@ -251,7 +254,7 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
                 raise VertexCountError(f"the cage faces need {plan.n_in} vertices, got {len(x)}")
             problem = lifted.LiftedProblem(
                 faces_in, scheme, int(levels), len(x), options.boundary, norm_target.points, norm_target.normals,
-                norm_target.tree, scan_index if options.s2t_to_mesh else None,
+                tree, s2t_index,
             )
             timings[f"plan_level_{levels}_s"] = time.perf_counter() - t0
             settings_l = lifted.LiftedSettings(**{k: getattr(options, k) for k in lifted.LiftedSettings.__dataclass_fields__})
@@ -271,8 +274,8 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
                 cage_faces=plan.info.faces[0].as_array(),
                 points=norm_target.points,
                 normals=norm_target.normals,
-                tree=norm_target.tree,
-                scan_index=scan_index if options.s2t_to_mesh else None,
+                tree=tree,
+                scan_index=s2t_index,
             )
             timings[f"plan_level_{level}_s"] = time.perf_counter() - t0
             final = i == len(schedule) - 1
