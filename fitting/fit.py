@@ -11,8 +11,8 @@ diagonal), in float64, and returns the cage in the scan's own coordinates. Coars
 refined faces than 3 levels), then with ``levels`` (off by default: each level compiles its own
 solver, which on a CPU costs more than the iterations it saves); each level runs the outer loop of
 :mod:`fitting.alternating`. The default (the alternating method with the direct solve) runs on
-the host and imports no JAX; ``method="lifted"`` and the optimistix solvers import it. ``max_time`` bounds the wall time of the whole fit (checked after every
-outer iteration).
+the host and imports no JAX; ``method="lifted"`` and the optimistix solvers import it.
+``max_time`` bounds the wall time of the whole fit (checked after every outer iteration).
 """
 
 from __future__ import annotations
@@ -285,8 +285,8 @@ def fit(points, cage_vertices, cage_faces, scheme: str = "loop", levels: int = 3
             )
             if loop.max_iterations > 0:
                 x, reason = alternating.solve_level(
-                    problem, x, _inner_solve(problem, options, loop), loop, level=level, deadline=deadline, progress=progress, history=history,
-                    energies=energies if final else None,
+                    problem, x, _inner_solve(problem, options, loop), loop, level=level, deadline=deadline,
+                    progress=progress, history=history, energies=energies if final else None,
                 )
                 stops.append(dict(level=int(level), reason=reason))
                 if reason == "time_limit":
