@@ -202,8 +202,8 @@ def _facing_the_viewer(v: np.ndarray, tri: np.ndarray, n: np.ndarray | None = No
     outside told by the sign of the enclosed volume. A surface that encloses almost nothing (an
     open sheet) is kept whole."""
     n = _normals(v, tri) if n is None else n
-    volume = sum(float(np.einsum("i,i->", np.take(v[k], tri[0]), n[k])) for k in range(3)) / 6.0  # not BLAS: its
-    # threads wake slowly on a busy machine
+    # the enclosed volume by rows, not by BLAS (whose threads wake slowly on a busy machine)
+    volume = sum(float(np.einsum("i,i->", np.take(v[k], tri[0]), n[k])) for k in range(3)) / 6.0
     used = np.zeros(v.shape[1], dtype=bool)
     used[tri.ravel()] = True
     corners = np.compress(used, v, axis=1)
@@ -212,7 +212,7 @@ def _facing_the_viewer(v: np.ndarray, tri: np.ndarray, n: np.ndarray | None = No
         return np.ones(tri.shape[1], dtype=bool)
     facing = np.sign(volume) * (_EYE[0] * n[0] + _EYE[1] * n[1] + _EYE[2] * n[2])
     # a margin keeps the faces at the silhouette
-    return facing > -0.2 * np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+    return facing > -0.2 * _lengths(n)
 
 
 def _viridis(t: np.ndarray) -> np.ndarray:
@@ -241,4 +241,9 @@ def _shade(n: np.ndarray) -> np.ndarray:
     the viewer, above)."""
     light = np.array([0.3, -1.0, 0.6])
     light /= np.linalg.norm(light)
-    return 0.25 + 0.75 * np.abs(light[0] * n[0] + light[1] * n[1] + light[2] * n[2]) / np.maximum(np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]), 1e-300)
+    return 0.25 + 0.75 * np.abs(light[0] * n[0] + light[1] * n[1] + light[2] * n[2]) / np.maximum(_lengths(n), 1e-300)
+
+
+def _lengths(n: np.ndarray) -> np.ndarray:
+    """``[F]`` the lengths of the vectors ``n [3, F]`` (rows: coordinates)."""
+    return np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])

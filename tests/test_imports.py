@@ -126,3 +126,12 @@ def test_public_names_are_the_functions_after_their_modules_load():
     assert callable(sj.io.load_mesh)  # a submodule read as an attribute, as before
     with pytest.raises(AttributeError, match="has no attribute 'no_such_name'"):
         sj.no_such_name  # noqa: B018
+    # The same in a fresh interpreter, where the modules load before their names are read.
+    got = _python("""
+import json, inspect
+import subdiv_jax.plan, subdiv_jax.host_plan, subdiv_jax.evaluator, subdiv_jax.subdivide
+import subdiv_jax as sj
+names = ("plan", "host_plan", "evaluator", "subdivide")
+print(json.dumps({n: inspect.isfunction(getattr(sj, n)) for n in names}))
+""")
+    assert got == dict(plan=True, host_plan=True, evaluator=True, subdivide=True)
